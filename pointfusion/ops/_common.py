@@ -1,0 +1,29 @@
+"""Helpers shared by the op wrappers."""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+
+
+
+
+def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], size: int, size_name: str) -> None:
+    """Value check of a lengths tensor on an accelerator (the C++ CPU kernels check CPU tensors themselves).
+
+    Synchronises with the device, so it is skipped when validation is off and inside torch.compile.
+    """
+    if lengths is None or lengths.device.type == "cpu" or lengths.numel() == 0:
+        return
+    lo, hi = int(lengths.min()), int(lengths.max())
+    if lo < 0 or hi > size:
+        raise ValueError(f"pointfusion::{op}: {name} must lie in [0, {size_name}] = [0, {size}], "
+                         f"got values in [{lo}, {hi}]")
+
+
+def register_autocast_fp32(op: str) -> None:
+    """Under autocast, run ``op`` on float32 inputs (coordinates and depths stay float32, house_style §4.8)."""
+    if not hasattr(torch.library, "register_autocast"):  # torch < 2.5: callers cast themselves
+        return
+    for device_type in ("cuda", "cpu"):
+        torch.library.register_autocast(f"pointfusion::{op}", device_type, torch.float32)
