@@ -1,9 +1,12 @@
 # pointfusion: one Python extension module, pointfusion._C, holding every op's CPU kernels and, when the
 # installed torch has CUDA, the CUDA kernels. See house_style §4.1-4.2 and README "Building".
 cmake_minimum_required(VERSION 3.28)  # CUDA 13's CCCL layout needs >= 3.28
+if(NOT SKBUILD_PROJECT_NAME)  # plain `cmake -S .` (tests, IDEs)
+  set(SKBUILD_PROJECT_NAME pointfusion)
+endif()
 project(${SKBUILD_PROJECT_NAME} LANGUAGES CXX)
 
-set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD 20)  # torch >= 2.14 headers need C++20; older torch builds fine with it
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 
@@ -56,6 +59,12 @@ if(PF_TORCH_CUDA)
   set(CMAKE_CUDA_ARCHITECTURES "${PF_CUDA_ARCHITECTURES}")
   enable_language(CUDA)
   find_package(CUDAToolkit REQUIRED)
+  # torch's config runs the legacy FindCUDA, which guesses the toolkit root from nvcc's path: wrong when nvcc
+  # is a symlink (e.g. /usr/local/bin/nvcc). Point it at the toolkit CUDAToolkit found.
+  if(NOT CUDA_TOOLKIT_ROOT_DIR)
+    get_filename_component(_pf_cuda_root "${CUDAToolkit_BIN_DIR}" DIRECTORY)
+    set(CUDA_TOOLKIT_ROOT_DIR "${_pf_cuda_root}" CACHE PATH "CUDA toolkit root (for torch's FindCUDA)")
+  endif()
 endif()
 
 # Torch's CMake config rewrites the CUDA arch/flag variables: save and restore them around it.

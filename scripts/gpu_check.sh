@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# GPU check: on a CUDA machine with torch preinstalled and no internet, build pointfusion in place, run the
+# CUDA tests, a compute-sanitizer subset and the benchmarks, and leave at most 8 files in OUTDIR:
+#   build.log  info.json  tests.log  sanitizer.log  bench.log  <op>_cuda.json (one per benchmarked op)
+# Usage: scripts/gpu_check.sh OUTDIR        (env: PYTHON, TORCH_CUDA_ARCH_LIST (default 9.0), QUICK=1)
+set -uo pipefail
+OUT=${1:?usage: scripts/gpu_check.sh OUTDIR}
+mkdir -p "$OUT"
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+export TORCH_CUDA_ARCH_LIST=${TORCH_CUDA_ARCH_LIST:-9.0}
+export PYTHONUNBUFFERED=1
+status=0
+step() { echo "== $(date +%T) $*"; }
+
+step "build (TORCH_CUDA_ARCH_LIST=$TORCH_CUDA_ARCH_LIST)"
+{
+  nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv
+  "$PY" -c "import torch; print('torch', torch.__version__, 'cuda', torch.version.cuda, torch.cuda.get_device_name(0))"
+  cmake --version | head -1
+  time "$PY" -m pip install --no-build-isolation --no-deps -v -e .
+} > "$OUT/build.log" 2>&1 || { echo "BUILD FAILED"; tail -40 "$OUT/build.log"; exit 1; }
+"$PY" -c "import json, pointfusion; print(json.dumps(pointfusion.info(), indent=1))" > "$OUT/info.json" 2>&1 \
+  || { echo "IMPORT FAILED"; cat "$OUT/info.json"; exit 1; }
+cat "$OUT/info.json"
+
+step "CUDA tests"
+"$PY" -m pytest -q -m cuda tests -p no:cacheprovider --durations=15 > "$OUT/tests.log" 2>&1 || status=1
+tail -5 "$OUT/tests.log"
+step "whole suite on the GPU machine (CPU tests too)"
+"$PY" -m pytest -q tests -p no:cacheprovider -x --durations=10 >> "$OUT/tests.log" 2>&1 || status=1
+tail -3 "$OUT/tests.log"
+
+step "compute-sanitizer"
+if command -v compute-sanitizer > /dev/null; then
+  for tool in memcheck racecheck; do
+    echo "---- $tool" >> "$OUT/sanitizer.log"
+    PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout 600 compute-sanitizer --tool "$tool" --error-exitcode 3 \
+      "$PY" scripts/sanitize_cases.py >> "$OUT/sanitizer.log" 2>&1 || { status=1; echo "$tool: FAILED"; }
+    tail -2 "$OUT/sanitizer.log"
+  done
+else
+  echo "compute-sanitizer not found: sanitizer subset not run" | tee "$OUT/sanitizer.log"
+fi
+
+step "benchmarks"
+for b in benchmarks/bench_*.py; do
+  "$PY" "$b" --device cuda --out "$OUT" ${QUICK:+--quick} >> "$OUT/bench.log" 2>&1 || { status=1; echo "$b FAILED"; }
+done
+grep -v "^USDT" "$OUT/bench.log" | tail -60
+step "done, status $status"
+exit $status
