@@ -22,11 +22,14 @@ Contents:
     * ``sample_support``: quantized / random / farthest-point support sampling over padded clouds.
 """
 
+from __future__ import annotations
+
 import math
+from typing import Optional
 
 import torch
 import torch.nn.functional as F
-from torch import nn
+from torch import Tensor, nn
 
 __all__ = ["LCPFKAConv", "fkaconv", "lcp_gather", "lcp_weights", "sample_support"]
 
@@ -49,7 +52,8 @@ class LCPFKAConv(nn.Module):
         dim: D, the spatial dimension.
     """
 
-    def __init__(self, in_channels, out_channels, kernel_size=16, bias=False, dim=3):
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 16, bias: bool = False,
+                 dim: int = 3):
         super().__init__()
         self.in_channels = in_channels
         self.out_channels = out_channels
@@ -70,7 +74,7 @@ class LCPFKAConv(nn.Module):
         self.bn1 = nn.InstanceNorm2d(kernel_size, affine=True)
         self.bn2 = nn.InstanceNorm2d(kernel_size, affine=True)
 
-    def forward(self, x, pos, support):
+    def forward(self, x: Tensor, pos: Tensor, support: Tensor) -> Tensor:
         """Computes the features of the support points.
 
         In training mode ``norm_radius`` is updated in place before it is used, as in LightConvPoint.
@@ -119,7 +123,7 @@ class LCPFKAConv(nn.Module):
         return self.cv(features).squeeze(3)
 
 
-def lcp_gather(t, idx):
+def lcp_gather(t: Tensor, idx: Tensor) -> Tensor:
     """Gathers per-neighbour values like LightConvPoint's ``Conv.batched_index_select``.
 
     Args:
@@ -134,7 +138,7 @@ def lcp_gather(t, idx):
     return torch.gather(t, 2, flat).reshape(B, C, *idx.shape[1:])
 
 
-def lcp_weights(module):
+def lcp_weights(module: nn.Module) -> dict[str, Optional[Tensor]]:
     """Returns the ``fkaconv`` weight dict of an ``LCPFKAConv`` (or of a LightConvPoint ``FKAConv``).
 
     The entries are views of the module's parameters, so gradients through ``fkaconv`` reach
@@ -198,17 +202,19 @@ def _masked_instance_norm(z, mask, count, weight, bias, eps):
     return centred / torch.sqrt(var + eps) * weight[:, None, None] + bias[:, None, None]
 
 
-def _masked_max_k(h, w, entry_ok, row_ok):
-    """Max over the valid neighbours of ``h * w``, broadcast back over K (0 on rows with none).
+def _max_k(h, w):
+    """Max over K of ``h * w``, broadcast back over K, as in LightConvPoint.
 
-    ``torch.max`` (not ``amax``) routes the gradient to one argmax, exactly as LightConvPoint does.
+    No mask is needed: h >= 0 (after ReLU) and w = 0 on invalid entries, so those hold 0, which never
+    exceeds the max over the valid entries (>= 0); rows without valid entries give 0. ``torch.max``
+    (not ``amax``) routes the gradient to one argmax, like LightConvPoint.
     """
-    g = torch.where(entry_ok, h * w, float("-inf")).max(3, keepdim=True)[0]
-    return torch.where(row_ok, g, 0.0).expand_as(h)
+    return torch.max(h * w, dim=3, keepdim=True)[0].expand_as(h)
 
 
-def fkaconv(x, pos, support, idx, weights, *, lengths=None, support_lengths=None, training=False,
-            momentum=0.1, eps=1e-5):
+def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[str, Optional[Tensor]],
+            *, lengths: Optional[Tensor] = None, support_lengths: Optional[Tensor] = None,
+            training: bool = False, momentum: float = 0.1, eps: float = 1e-5) -> tuple[Tensor, Tensor]:
     """Masked, variable-length FKAConv (LightConvPoint v0.2 maths), the project's reference.
 
     A point (input or support) is *valid* when its index is below its cloud's length and all its
@@ -273,9 +279,11 @@ def fkaconv(x, pos, support, idx, weights, *, lengths=None, support_lengths=None
     S = fc1.shape[0]
     fc2 = weights["fc2"].flatten(1)
     fc3 = weights["fc3"].flatten(1)
-    cv_weight = weights["cv_weight"].reshape(weights["cv_weight"].shape[0], Cin, -1)
+    cv_weight = weights["cv_weight"]
+    if cv_weight.dim() == 4:
+        cv_weight = cv_weight.squeeze(2)  # Conv2d layout [Cout, Cin, 1, S]
     if fc1.shape != (S, D) or fc2.shape != (S, 2 * S) or fc3.shape != (S, 2 * S) \
-            or cv_weight.shape[2] != S:
+            or cv_weight.dim() != 3 or cv_weight.shape[1:] != (Cin, S):
         raise ValueError(f"{op}: expected fc1 [S, {D}], fc2/fc3 [S, 2S], cv_weight [Cout, {Cin}, S], "
                          f"got {tuple(fc1.shape)}, {tuple(fc2.shape)}, {tuple(fc3.shape)}, "
                          f"{tuple(weights['cv_weight'].shape)}")
@@ -287,9 +295,17 @@ def fkaconv(x, pos, support, idx, weights, *, lengths=None, support_lengths=None
     dev = pos.device
     lengths = _lengths_or_full(lengths, B, N, "lengths", op).to(dev)
     support_lengths = _lengths_or_full(support_lengths, B, M, "support_lengths", op).to(dev)
+    if N == 0:  # no input point: add one invalid point so that the gathers stay in range
+        x = F.pad(x, (0, 1))
+        pos = F.pad(pos, (0, 1), value=float("nan"))
+        N = 1
+    if K == 0:  # no neighbour slot: add one missing neighbour so that the max over K is defined
+        idx = F.pad(idx, (0, 1), value=-1)
+        K = 1
 
-    # Validity masks. Nothing below reads a masked value except through torch.where, so NaN or
-    # garbage in padding never reaches an output or a gradient.
+    # Validity masks. Gathered inputs are replaced by 0 at invalid entries (torch.where right after
+    # the gather), so NaN or garbage in padding never reaches an output or a gradient; the values
+    # derived at invalid entries stay finite and are excluded by the masks or by w = 0.
     point_ok = torch.isfinite(pos).all(1) & (torch.arange(N, device=dev) < lengths[:, None])  # [B, N]
     support_ok = (torch.isfinite(support).all(1)
                   & (torch.arange(M, device=dev) < support_lengths[:, None]))  # [B, M]
@@ -300,7 +316,6 @@ def fkaconv(x, pos, support, idx, weights, *, lengths=None, support_lengths=None
     n_valid = entry_ok.sum(2)  # [B, M]
     row_ok = n_valid > 0  # [B, M]: support points that produce an output
     entry_ok4 = entry_ok[:, None]  # [B, 1, M, K]
-    row_ok4 = row_ok[:, None, :, None]  # [B, 1, M, 1]
 
     xg = torch.where(entry_ok4, lcp_gather(x, idx_safe), 0.0)  # [B, Cin, M, K]
     q = torch.where(entry_ok4, lcp_gather(pos, idx_safe) - support[..., None], 0.0)  # [B, D, M, K]
@@ -324,10 +339,10 @@ def fkaconv(x, pos, support, idx, weights, *, lengths=None, support_lengths=None
     count = mask.sum((2, 3), keepdim=True).clamp_min(1)
     h = F.relu(_masked_instance_norm(torch.einsum("sd,bdmk->bsmk", fc1, u), mask, count,
                                      weights["bn1_weight"], weights["bn1_bias"], eps))
-    h = torch.cat([h, _masked_max_k(h, w, entry_ok4, row_ok4)], 1)
+    h = torch.cat([h, _max_k(h, w)], 1)
     h = F.relu(_masked_instance_norm(torch.einsum("sc,bcmk->bsmk", fc2, h), mask, count,
                                      weights["bn2_weight"], weights["bn2_bias"], eps))
-    h = torch.cat([h, _masked_max_k(h, w, entry_ok4, row_ok4)], 1)
+    h = torch.cat([h, _max_k(h, w)], 1)
     a = F.relu(torch.einsum("sc,bcmk->bsmk", fc3, h)) * w  # [B, S, M, K], 0 where invalid
 
     feat = torch.einsum("bcmk,bsmk->bcms", xg, a)  # F = X^T A per support point, [B, Cin, M, S]
@@ -396,7 +411,8 @@ def _fps_order(p, count):
     return chosen
 
 
-def sample_support(points, n, *, lengths=None, method="quantized", seed=None):
+def sample_support(points: Tensor, n: int, *, lengths: Optional[Tensor] = None, method: str = "quantized",
+                   seed: Optional[int] = None) -> Tensor:
     """Chooses n support points per cloud among its valid points.
 
     A point is valid when its index is below ``lengths[b]`` and its coordinates are finite; only valid

@@ -321,12 +321,11 @@ def test_single_valid_entry_gives_affine_bias_and_empty_cloud_gives_zero():
         r = (pos[0, :, 7] - sup[0, :, 0]).norm()
         wt = torch.sigmoid(-ALPHA * r + BETA)
         w = wt / (wt + 1e-6)  # Kv = 1
-        h1 = torch.relu(layer.bn1.bias)  # variance 0 -> normalised value 0 -> affine bias
-        h2 = torch.relu(layer.bn2.bias)  # (whatever fc2 sees)
+        # One entry: variance 0, so each InstanceNorm returns its affine bias, whatever it is fed.
+        h2 = torch.relu(layer.bn2.bias)
         a = torch.relu(layer.fc3.weight.flatten(1) @ torch.cat([h2, h2 * w])) * w
         feat = torch.outer(x[0, :, 7], a)  # [Cin, S]
         y = torch.einsum("ocs,cs->o", layer.cv.weight.squeeze(2), feat) + layer.cv.bias
-        assert h1.shape == (16,)
     assert_close(out[0, :, 0], y, rtol=1e-12, atol=1e-14)
     assert (out[0, :, 1:] == 0).all() and (out[1] == 0).all()
     assert_close(float(radius), 0.9 * RADIUS0 + 0.1 * float(r), rtol=1e-12, atol=0)
@@ -340,6 +339,20 @@ def test_single_valid_entry_gives_affine_bias_and_empty_cloud_gives_zero():
     out0, radius0 = fkaconv(x, pos, sup, idx, lcp_weights(layer), lengths=torch.tensor([0, 0]),
                             training=True)
     assert (out0 == 0).all() and float(radius0) == RADIUS0
+
+
+@pytest.mark.parametrize("N, K", [(0, 4), (10, 0)])
+def test_degenerate_sizes_give_zeros(N, K):
+    """No input point at all (N = 0, e.g. a batch of images without points) or no neighbour slot."""
+    layer = make_layer(3, 4, bias=True)
+    x = torch.randn(2, 3, N, dtype=DT, requires_grad=True)
+    pos = torch.rand(2, 3, N, dtype=DT)
+    sup = torch.rand(2, 3, 5, dtype=DT)
+    idx = torch.randint(-1, max(N, 1), (2, 5, K))
+    out, radius = fkaconv(x, pos, sup, idx, lcp_weights(layer), training=True)
+    assert out.shape == (2, 4, 5) and (out == 0).all() and float(radius) == RADIUS0
+    out.sum().backward()
+    assert x.grad.shape == x.shape and (x.grad == 0).all()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -395,6 +408,8 @@ def test_input_errors():
         fkaconv(x, pos, sup, idx, {k: v for k, v in w.items() if k != "beta"})
     with pytest.raises(ValueError, match="fkaconv: expected pos"):
         fkaconv(x, pos[:, :, :5], sup, idx, w)
+    with pytest.raises(ValueError, match="fkaconv: expected fc1"):
+        fkaconv(x, pos, sup, idx, dict(w, cv_weight=w["cv_weight"][:, :1]))
     pts = pos.transpose(1, 2)
     with pytest.raises(ValueError, match="sample_support: method"):
         sample_support(pts, 4, method="grid")
