@@ -11,7 +11,9 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-__all__ = ["knn"]
+from ._reference_fkaconv import LCPFKAConv, fkaconv, lcp_gather, lcp_weights, sample_support  # noqa: F401
+
+__all__ = ["knn", "fkaconv", "sample_support", "LCPFKAConv", "lcp_gather", "lcp_weights"]
 
 
 def _length_mask(lengths: Optional[Tensor], B: int, size: int, device) -> Tensor:
