@@ -1,0 +1,30 @@
+# pointfusion developer entry points. `make setup` is idempotent; `make test` is what CI runs (.ci/run).
+PYTHON ?= python3
+VENV ?= .venv
+# torch==2.13.0 resolves from the CPU wheel on this project's machines; override e.g. TORCH_SPEC="torch==2.11.0"
+TORCH_SPEC ?= torch==2.13.0
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip --disable-pip-version-check
+BUILD_DEPS := "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.28" ninja
+TEST_DEPS := pytest hypothesis scipy expecttest pillow h5py
+
+.PHONY: setup test bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+
+# torch first, then the build tools, then the package built against that torch (no build isolation: the C++ ops
+# must be compiled against the torch that runs them).
+setup: $(PY)
+	$(PIP) install -q "$(TORCH_SPEC)" numpy $(BUILD_DEPS) $(TEST_DEPS)
+	$(PIP) install -q --no-build-isolation -e .
+	$(PY) -c "import pointfusion; i = pointfusion.info(); print('pointfusion', i['version'], 'backends', i['backends'], 'torch', i['torch'])"
+
+test: setup
+	$(PY) -m pytest -q --durations=15 tests
+
+bench: setup
+	$(PY) benchmarks/bench_knn.py --device cpu
+
+clean:
+	rm -rf build $(VENV) .pytest_cache .hypothesis
