@@ -7,4 +7,17 @@ TORCH_LIBRARY(pointfusion, m) {
   // kNN over padded, variable-length clouds; see include/pointfusion/ops.h.
   m.def("knn(Tensor queries, Tensor points, Tensor? queries_lengths, Tensor? points_lengths, int k)"
         " -> (Tensor dist, Tensor idx)");
+  // FKAConv alignment MLP: layer-2 statistics per row, and the fused alignment + aggregation F = X^T A, each with
+  // its backward op; see include/pointfusion/ops.h and docs/fkaconv.md.
+  m.def("fkaconv_stats(Tensor u, Tensor w, Tensor idx, Tensor fc1, Tensor norm1, Tensor fc2)"
+        " -> (Tensor mean, Tensor m2)");
+  m.def("_fkaconv_stats_backward(Tensor grad_mean, Tensor grad_m2, Tensor mean, Tensor u, Tensor w, Tensor idx,"
+        " Tensor fc1, Tensor norm1, Tensor fc2)"
+        " -> (Tensor grad_u, Tensor grad_w, Tensor grad_fc1, Tensor grad_norm1, Tensor grad_fc2)");
+  m.def("fkaconv_aggregate(Tensor x, Tensor u, Tensor w, Tensor idx, Tensor fc1, Tensor norm1, Tensor fc2,"
+        " Tensor norm2, Tensor fc3) -> Tensor");
+  m.def("_fkaconv_aggregate_backward(Tensor grad_F, Tensor x, Tensor u, Tensor w, Tensor idx, Tensor fc1,"
+        " Tensor norm1, Tensor fc2, Tensor norm2, Tensor fc3)"
+        " -> (Tensor grad_x, Tensor grad_u, Tensor grad_w, Tensor grad_fc1, Tensor grad_norm1, Tensor grad_fc2,"
+        " Tensor grad_norm2, Tensor grad_fc3)");
 }

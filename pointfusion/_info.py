@@ -7,7 +7,7 @@ import torch
 
 from ._loader import build_facts
 
-OPS = ("knn",)
+OPS = ("knn", "fkaconv_stats", "_fkaconv_stats_backward", "fkaconv_aggregate", "_fkaconv_aggregate_backward")
 
 
 def _kernels(op: str) -> list[str]:

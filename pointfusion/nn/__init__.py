@@ -1,4 +1,5 @@
 """Drop-in ``torch.nn`` modules built on ``pointfusion.ops``."""
 from .knn import KNN
+from .fkaconv import FKAConv
 
-__all__ = ["KNN"]
+__all__ = ["KNN", "FKAConv"]

@@ -35,4 +35,70 @@ std::tuple<at::Tensor, at::Tensor> knn_cuda(const at::Tensor& queries, const at:
                                             const c10::optional<at::Tensor>& points_lengths, int64_t k);
 #endif
 
+// ---- fkaconv: the alignment MLP + aggregation of FKAConv (docs/fkaconv.md) ------------------------------------
+// Rows are support points (b, m) with K neighbour entries each; S kernel elements. Common arguments:
+//   u      [B, M, K, 3] float32/float64: centred neighbour coordinates divided by the radius
+//   w      [B, M, K] same dtype: distance weights
+//   idx    [B, M, K] int64: neighbour indices; an entry is valid iff idx >= 0 (-1 = none). Invalid entries are
+//          computed with u = 0, w = 0 (whatever the tensors hold), are left out of the statistics and of the
+//          gather, and get zero gradients. CPU: values must lie in [-1, N) (N only for the aggregate ops).
+//   fc1    [S, 3]; fc2, fc3 [S, 2S]: the 1x1 layers (columns S.. act on the row's max-pooled features)
+//   norm1, norm2 [B, 3, S]: per-sample (mean, scale, shift) of the normalised layers 1 and 2:
+//          h = relu((z - mean) * scale + shift)
+// All floating tensors share one dtype and one device. The CUDA kernels support S = 16 only.
+// Everything is deterministic; backward ops recompute the MLP intermediates from u, w and the weights.
+
+// Input checks shared by both backends (messages mirrored by the fake kernels in pointfusion/ops/fkaconv.py).
+void check_fkaconv_inputs(const char* op, const at::Tensor* x, const at::Tensor& u, const at::Tensor& w,
+                          const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                          const at::Tensor& fc2, const at::Tensor* norm2, const at::Tensor* fc3);
+// Shape/dtype/device check of a gradient or saved tensor against the expected sizes.
+void check_fkaconv_like(const char* op, const char* name, const at::Tensor& t, at::IntArrayRef sizes,
+                        const at::Tensor& u);
+// CPU value check of idx: entries in [-1, N) (N < 0: only the lower bound).
+void check_fkaconv_idx_values_cpu(const char* op, const at::Tensor& idx, int64_t N);
+
+// Per-row statistics of the layer-2 pre-activations z2 over the valid entries of each row.
+// Returns (mean, m2), both [B, M, S]: the mean and the sum of squared deviations from it (Chan's partials;
+// 0 for a row without valid entries).
+std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w,
+                                                     const at::Tensor& idx, const at::Tensor& fc1,
+                                                     const at::Tensor& norm1, const at::Tensor& fc2);
+// Backward of fkaconv_stats. mean is the saved forward output. Returns (grad_u, grad_w, grad_fc1,
+// grad_norm1, grad_fc2) with the shapes of (u, w, fc1, norm1, fc2).
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cpu(
+    const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
+    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+    const at::Tensor& fc2);
+// F[b, m, s, c] = sum_k x[b, idx[b, m, k], c] * A[b, m, k, s], A the alignment weights of the MLP.
+//   x [B, N, Cin] (points-major). Returns F [B, M, S, Cin]; 0 for a row without valid entries.
+at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
+                                 const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                                 const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3);
+// Backward of fkaconv_aggregate: grad_F [B, M, S, Cin]. Returns (grad_x, grad_u, grad_w, grad_fc1, grad_norm1,
+// grad_fc2, grad_norm2, grad_fc3) with the shapes of the corresponding inputs.
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
+fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u,
+                               const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1,
+                               const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor& norm2,
+                               const at::Tensor& fc3);
+
+#ifdef PF_WITH_CUDA
+std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cuda(const at::Tensor& u, const at::Tensor& w,
+                                                      const at::Tensor& idx, const at::Tensor& fc1,
+                                                      const at::Tensor& norm1, const at::Tensor& fc2);
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cuda(
+    const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
+    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+    const at::Tensor& fc2);
+at::Tensor fkaconv_aggregate_cuda(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
+                                  const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                                  const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3);
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
+fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u,
+                                const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1,
+                                const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor& norm2,
+                                const at::Tensor& fc3);
+#endif
+
 }  // namespace pointfusion

@@ -1,0 +1,472 @@
+// CPU kernels of the fkaconv ops (stats, aggregate and their backward ops) and their registration.
+//
+// Parallel over rows (support points). A row keeps its per-entry intermediates in a small scratch (K x S
+// values each); nothing per entry outlives the row. Parameter gradients are summed per chunk of
+// kRowsPerChunk rows of one sample into a partial row, and the partials are summed in ATen afterwards: the
+// chunking does not depend on the thread count, so results are the same for any number of threads.
+// grad_x is a second pass, parallel over (sample, channel block), each task scanning the entries in order:
+// deterministic without atomics.
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <vector>
+
+#include "pointfusion/checks.h"
+#include "pointfusion/fkaconv_common.h"
+#include "pointfusion/ops.h"
+
+namespace pointfusion {
+namespace {
+
+constexpr int64_t kRowsPerChunk = 16;   // rows per parameter-gradient partial
+constexpr int64_t kRowGrain = 16;       // rows per parallel task in the forward kernels
+constexpr int64_t kChannelBlock = 16;   // channels per task of the grad_x pass
+
+template <typename T>
+struct Weights {
+  const T* fc1;    // [S, 3]
+  const T* fc2;    // [S, 2S]
+  const T* fc3;    // [S, 2S], nullptr for the stats ops
+  const T* norm1;  // [B, 3, S]
+  const T* norm2;  // [B, 3, S], nullptr for the stats ops
+  int64_t S;
+};
+
+// The intermediates of one row (forward and backward), [K, S] unless noted.
+template <typename T>
+struct Row {
+  int64_t K, S, n_valid = 0;
+  std::vector<T> u, w;              // [K, 3], [K]: zero at invalid entries
+  std::vector<char> valid;          // [K]
+  std::vector<T> z1, h1, z2, h2, z3, a;
+  std::vector<T> g1, g2, c2, c3;    // [S] pools and pool constants
+  std::vector<int64_t> am1, am2;    // [S] argmax entry of each pool
+  std::vector<T> gz3, gh, gz, gw;   // backward: grad z3, grad h (layer 2, then 1), grad z (2, then 1); gw [K]
+  std::vector<T> G, gg;             // [S] sum_k of a grad z, grad of a pool
+  Row(int64_t K_, int64_t S_)
+      : K(K_), S(S_), u(K_ * 3), w(K_), valid(K_), z1(K_ * S_), h1(K_ * S_), z2(K_ * S_), h2(K_ * S_),
+        z3(K_ * S_), a(K_ * S_), g1(S_), g2(S_), c2(S_), c3(S_), am1(S_), am2(S_), gz3(K_ * S_), gh(K_ * S_),
+        gz(K_ * S_), gw(K_), G(S_), gg(S_) {}
+};
+
+template <typename T>
+void load_row(Row<T>& r, const T* u, const T* w, const int64_t* idx) {
+  r.n_valid = 0;
+  for (int64_t k = 0; k < r.K; ++k) {
+    const bool ok = idx[k] >= 0;
+    r.valid[k] = ok;
+    r.n_valid += ok;
+    for (int d = 0; d < 3; ++d) r.u[3 * k + d] = ok ? u[3 * k + d] : T(0);
+    r.w[k] = ok ? w[k] : T(0);
+  }
+}
+
+template <typename T>
+void max_pool(const Row<T>& r, const std::vector<T>& h, std::vector<T>& g, std::vector<int64_t>& am) {
+  const int64_t S = r.S;
+  for (int64_t s = 0; s < S; ++s) {
+    T best = h[s] * r.w[0];
+    int64_t best_k = 0;
+    for (int64_t k = 1; k < r.K; ++k) {
+      const T v = h[k * S + s] * r.w[k];
+      if (fka_max_better(v, k, best, best_k)) {
+        best = v;
+        best_k = k;
+      }
+    }
+    g[s] = best;
+    am[s] = best_k;
+  }
+}
+
+// Forward of one loaded row of sample b: up to z2 (full = false, the stats ops) or up to A (full = true).
+template <typename T>
+void forward_row(Row<T>& r, const Weights<T>& p, int64_t b, bool full) {
+  const int S = int(r.S);
+  const T* n1 = p.norm1 + b * 3 * S;
+  for (int64_t k = 0; k < r.K; ++k) fka_layer1(S, p.fc1, n1, &r.u[3 * k], &r.z1[k * S], &r.h1[k * S]);
+  max_pool(r, r.h1, r.g1, r.am1);
+  fka_pool_const(S, p.fc2, r.g1.data(), r.c2.data());
+  const T* n2 = full ? p.norm2 + b * 3 * S : nullptr;
+  for (int64_t k = 0; k < r.K; ++k) {
+    fka_layer_pool(S, p.fc2, r.c2.data(), n2, T(0), &r.h1[k * S], &r.z2[k * S], full ? &r.h2[k * S] : nullptr);
+  }
+  if (!full) return;
+  max_pool(r, r.h2, r.g2, r.am2);
+  fka_pool_const(S, p.fc3, r.g2.data(), r.c3.data());
+  for (int64_t k = 0; k < r.K; ++k) {
+    fka_layer_pool(S, p.fc3, r.c3.data(), static_cast<const T*>(nullptr), r.w[k], &r.h2[k * S], &r.z3[k * S],
+                   &r.a[k * S]);
+  }
+}
+
+// Gradient of a max-pool g[j] = h[am[j], j] * w[am[j]] with upstream gg: routed to its argmax entry.
+template <typename T>
+void route_pool(Row<T>& r, const std::vector<T>& h, const std::vector<int64_t>& am) {
+  const int64_t S = r.S;
+  for (int64_t j = 0; j < S; ++j) {
+    const int64_t k = am[j];
+    r.gh[k * S + j] += r.gg[j] * r.w[k];
+    r.gw[k] += r.gg[j] * h[k * S + j];
+  }
+}
+
+// acc[s * 2S + j] += sum_k gz[k, s] * h[k, j] and acc[s * 2S + S + j] += G[s] * g[j], with G = sum_k gz
+// (left in r.G): the weight gradient of a pooled layer.
+template <typename T>
+void acc_pooled_layer(Row<T>& r, const std::vector<T>& gz, const std::vector<T>& h, const std::vector<T>& g,
+                      T* acc) {
+  const int64_t S = r.S;
+  std::fill(r.G.begin(), r.G.end(), T(0));
+  for (int64_t k = 0; k < r.K; ++k) {
+    for (int64_t s = 0; s < S; ++s) {
+      const T v = gz[k * S + s];
+      r.G[s] += v;
+      T* row = acc + s * 2 * S;
+      for (int64_t j = 0; j < S; ++j) row[j] += v * h[k * S + j];
+    }
+  }
+  for (int64_t s = 0; s < S; ++s) {
+    for (int64_t j = 0; j < S; ++j) acc[s * 2 * S + S + j] += r.G[s] * g[j];
+  }
+}
+
+// Backward of a normalised layer (relu(norm(z))) given r.gh: accumulates the norm gradient (mean, scale,
+// shift) into acc [3, S] and leaves grad z in r.gz.
+template <typename T>
+void norm_backward(Row<T>& r, const T* norm, const std::vector<T>& z, T* acc) {
+  const int S = int(r.S);
+  for (int64_t k = 0; k < r.K; ++k) {
+    fka_norm_relu_backward(S, norm, &z[k * S], &r.gh[k * S], &r.gz[k * S]);
+    for (int s = 0; s < S; ++s) {
+      const T gp = r.gz[k * S + s];
+      acc[s] -= gp * norm[S + s];
+      acc[S + s] += gp * (z[k * S + s] - norm[s]);
+      acc[2 * S + s] += gp;
+      r.gz[k * S + s] = gp * norm[S + s];
+    }
+  }
+}
+
+// Layers 2 (from r.gz = grad z2) and 1 of the backward of one row, then grad_u/grad_w of its entries.
+template <typename T>
+void backward_layers_1_2(Row<T>& r, const Weights<T>& p, int64_t b, const FkaParamLayout& L, T* acc, T* gu,
+                         T* gw) {
+  const int S = int(r.S);
+  const int64_t K = r.K;
+  acc_pooled_layer(r, r.gz, r.h1, r.g1, acc + L.fc2);
+  std::fill(r.gh.begin(), r.gh.end(), T(0));
+  for (int64_t k = 0; k < K; ++k) fka_linear_t_acc(S, S, p.fc2, 2 * S, 0, &r.gz[k * S], &r.gh[k * S]);
+  std::fill(r.gg.begin(), r.gg.end(), T(0));
+  fka_linear_t_acc(S, S, p.fc2, 2 * S, S, r.G.data(), r.gg.data());
+  route_pool(r, r.h1, r.am1);
+  norm_backward(r, p.norm1 + b * 3 * S, r.z1, acc + L.norm1);
+  for (int64_t k = 0; k < K; ++k) {
+    for (int s = 0; s < S; ++s) {
+      for (int d = 0; d < 3; ++d) acc[L.fc1 + 3 * s + d] += r.gz[k * S + s] * r.u[3 * k + d];
+    }
+    T g3[3] = {T(0), T(0), T(0)};
+    fka_linear_t_acc(S, 3, p.fc1, 3, 0, &r.gz[k * S], g3);
+    for (int d = 0; d < 3; ++d) gu[3 * k + d] = r.valid[k] ? g3[d] : T(0);
+    gw[k] = r.valid[k] ? r.gw[k] : T(0);
+  }
+}
+
+template <typename T>
+Weights<T> weights_of(const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
+                      const at::Tensor* norm2, const at::Tensor* fc3) {
+  return Weights<T>{fc1.data_ptr<T>(), fc2.data_ptr<T>(), fc3 ? fc3->data_ptr<T>() : nullptr,
+                    norm1.data_ptr<T>(), norm2 ? norm2->data_ptr<T>() : nullptr, fc1.size(0)};
+}
+
+// Sums the [B, chunks, P] partials into the parameter gradients (fc1, norm1, fc2, norm2, fc3).
+std::vector<at::Tensor> reduce_partials(const at::Tensor& partial, int64_t B, int64_t S) {
+  const FkaParamLayout L = fka_param_layout(S);
+  const at::Tensor per_sample = partial.sum(1);  // [B, P]
+  const at::Tensor all = per_sample.sum(0);      // [P]
+  return {all.narrow(0, L.fc1, 3 * S).view({S, 3}).clone(),
+          per_sample.narrow(1, L.norm1, 3 * S).reshape({B, 3, S}).clone(),
+          all.narrow(0, L.fc2, 2 * S * S).view({S, 2 * S}).clone(),
+          per_sample.narrow(1, L.norm2, 3 * S).reshape({B, 3, S}).clone(),
+          all.narrow(0, L.fc3, 2 * S * S).view({S, 2 * S}).clone()};
+}
+
+}  // namespace
+
+std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w,
+                                                     const at::Tensor& idx, const at::Tensor& fc1,
+                                                     const at::Tensor& norm1, const at::Tensor& fc2) {
+  constexpr const char* op = "fkaconv_stats";
+  check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
+  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  check_fkaconv_idx_values_cpu(op, idx, -1);
+  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
+  at::Tensor mean = at::zeros({B, M, S}, u.options());
+  at::Tensor m2 = at::zeros({B, M, S}, u.options());
+  if (B * M == 0 || K == 0) return {mean, m2};
+  const at::Tensor uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
+  const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
+  AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_cpu", [&] {
+    using T = scalar_t;
+    const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr);
+    const T* u_ptr = uc.data_ptr<T>();
+    const T* w_ptr = wc.data_ptr<T>();
+    const int64_t* i_ptr = ic.data_ptr<int64_t>();
+    T* mean_ptr = mean.data_ptr<T>();
+    T* m2_ptr = m2.data_ptr<T>();
+    at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
+      Row<T> r(K, S);
+      for (int64_t row = begin; row < end; ++row) {
+        load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
+        if (r.n_valid == 0) continue;
+        forward_row(r, p, row / M, false);
+        T* mu = mean_ptr + row * S;
+        T* sq = m2_ptr + row * S;
+        for (int64_t k = 0; k < K; ++k) {
+          if (!r.valid[k]) continue;
+          for (int64_t s = 0; s < S; ++s) mu[s] += r.z2[k * S + s];
+        }
+        for (int64_t s = 0; s < S; ++s) mu[s] /= T(r.n_valid);
+        for (int64_t k = 0; k < K; ++k) {
+          if (!r.valid[k]) continue;
+          for (int64_t s = 0; s < S; ++s) {
+            const T d = r.z2[k * S + s] - mu[s];
+            sq[s] += d * d;
+          }
+        }
+      }
+    });
+  });
+  return {mean, m2};
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cpu(
+    const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
+    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+    const at::Tensor& fc2) {
+  constexpr const char* op = "_fkaconv_stats_backward";
+  check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
+  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
+  check_fkaconv_like(op, "grad_mean", grad_mean, {B, M, S}, u);
+  check_fkaconv_like(op, "grad_m2", grad_m2, {B, M, S}, u);
+  check_fkaconv_like(op, "mean", mean, {B, M, S}, u);
+  check_fkaconv_idx_values_cpu(op, idx, -1);
+  const FkaParamLayout L = fka_param_layout(S);
+  const int64_t chunks = (M + kRowsPerChunk - 1) / kRowsPerChunk;
+  at::Tensor grad_u = at::zeros_like(u, at::MemoryFormat::Contiguous);
+  at::Tensor grad_w = at::zeros_like(w, at::MemoryFormat::Contiguous);
+  at::Tensor partial = at::zeros({B, chunks, L.size}, u.options());
+  if (B * M > 0 && K > 0) {
+    const at::Tensor uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
+    const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
+    const at::Tensor gmc = grad_mean.contiguous(), gsc = grad_m2.contiguous(), mc = mean.contiguous();
+    AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_backward_cpu", [&] {
+      using T = scalar_t;
+      const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr);
+      const T* u_ptr = uc.data_ptr<T>();
+      const T* w_ptr = wc.data_ptr<T>();
+      const int64_t* i_ptr = ic.data_ptr<int64_t>();
+      const T* gm_ptr = gmc.data_ptr<T>();
+      const T* gs_ptr = gsc.data_ptr<T>();
+      const T* mean_ptr = mc.data_ptr<T>();
+      T* gu_ptr = grad_u.data_ptr<T>();
+      T* gw_ptr = grad_w.data_ptr<T>();
+      T* part_ptr = partial.data_ptr<T>();
+      at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
+        Row<T> r(K, S);
+        for (int64_t task = begin; task < end; ++task) {
+          const int64_t b = task / chunks, c = task % chunks;
+          T* acc = part_ptr + task * L.size;
+          for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
+            const int64_t row = b * M + m;
+            load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
+            if (r.n_valid == 0) continue;
+            forward_row(r, p, b, false);
+            // mean = sum z2 / n and m2 = sum (z2 - mean)^2 over the valid entries; sum (z2 - mean) = 0.
+            const T* gm = gm_ptr + row * S;
+            const T* gs = gs_ptr + row * S;
+            const T* mu = mean_ptr + row * S;
+            std::fill(r.gw.begin(), r.gw.end(), T(0));
+            for (int64_t k = 0; k < K; ++k) {
+              for (int64_t s = 0; s < S; ++s) {
+                r.gz[k * S + s] =
+                    r.valid[k] ? gm[s] / T(r.n_valid) + T(2) * gs[s] * (r.z2[k * S + s] - mu[s]) : T(0);
+              }
+            }
+            backward_layers_1_2(r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
+          }
+        }
+      });
+    });
+  }
+  std::vector<at::Tensor> g = reduce_partials(partial, B, S);
+  return {grad_u, grad_w, g[0], g[1], g[2]};
+}
+
+at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
+                                 const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                                 const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3) {
+  constexpr const char* op = "fkaconv_aggregate";
+  check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
+  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
+  const int64_t N = x.size(1), Cin = x.size(2);
+  check_fkaconv_idx_values_cpu(op, idx, N);
+  at::Tensor out = at::zeros({B, M, S, Cin}, u.options());
+  if (B * M == 0 || K == 0 || Cin == 0) return out;
+  const at::Tensor xc = x.contiguous(), uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
+  const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
+  const at::Tensor n2 = norm2.contiguous(), f3 = fc3.contiguous();
+  AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_cpu", [&] {
+    using T = scalar_t;
+    const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3);
+    const T* x_ptr = xc.data_ptr<T>();
+    const T* u_ptr = uc.data_ptr<T>();
+    const T* w_ptr = wc.data_ptr<T>();
+    const int64_t* i_ptr = ic.data_ptr<int64_t>();
+    T* o_ptr = out.data_ptr<T>();
+    at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
+      Row<T> r(K, S);
+      for (int64_t row = begin; row < end; ++row) {
+        const int64_t b = row / M;
+        const int64_t* ids = i_ptr + row * K;
+        load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
+        if (r.n_valid == 0) continue;
+        forward_row(r, p, b, true);
+        T* f = o_ptr + row * S * Cin;
+        for (int64_t k = 0; k < K; ++k) {
+          if (!r.valid[k]) continue;
+          const T* xr = x_ptr + (b * N + ids[k]) * Cin;
+          for (int64_t s = 0; s < S; ++s) {
+            const T a = r.a[k * S + s];
+            T* fs = f + s * Cin;
+            for (int64_t c = 0; c < Cin; ++c) fs[c] += a * xr[c];
+          }
+        }
+      }
+    });
+  });
+  return out;
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
+fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u,
+                               const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1,
+                               const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor& norm2,
+                               const at::Tensor& fc3) {
+  constexpr const char* op = "_fkaconv_aggregate_backward";
+  check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
+  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
+  const int64_t N = x.size(1), Cin = x.size(2);
+  check_fkaconv_like(op, "grad_F", grad_F, {B, M, S, Cin}, u);
+  check_fkaconv_idx_values_cpu(op, idx, N);
+  const FkaParamLayout L = fka_param_layout(S);
+  const int64_t chunks = (M + kRowsPerChunk - 1) / kRowsPerChunk;
+  at::Tensor grad_x = at::zeros_like(x, at::MemoryFormat::Contiguous);
+  at::Tensor grad_u = at::zeros_like(u, at::MemoryFormat::Contiguous);
+  at::Tensor grad_w = at::zeros_like(w, at::MemoryFormat::Contiguous);
+  at::Tensor partial = at::zeros({B, chunks, L.size}, u.options());
+  if (B * M > 0 && K > 0) {
+    const at::Tensor xc = x.contiguous(), uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
+    const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
+    const at::Tensor n2 = norm2.contiguous(), f3 = fc3.contiguous(), gF = grad_F.contiguous();
+    // The alignment weights A of every entry, for the grad_x pass (S values per entry; the gathered
+    // features and the other intermediates are never stored).
+    at::Tensor align = at::empty({B, M, K, S}, u.options());
+    AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_backward_cpu", [&] {
+      using T = scalar_t;
+      const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3);
+      const T* x_ptr = xc.data_ptr<T>();
+      const T* u_ptr = uc.data_ptr<T>();
+      const T* w_ptr = wc.data_ptr<T>();
+      const int64_t* i_ptr = ic.data_ptr<int64_t>();
+      const T* gF_ptr = gF.data_ptr<T>();
+      T* a_ptr = align.data_ptr<T>();
+      T* gx_ptr = grad_x.data_ptr<T>();
+      T* gu_ptr = grad_u.data_ptr<T>();
+      T* gw_ptr = grad_w.data_ptr<T>();
+      T* part_ptr = partial.data_ptr<T>();
+      at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
+        Row<T> r(K, S);
+        for (int64_t task = begin; task < end; ++task) {
+          const int64_t b = task / chunks, c = task % chunks;
+          T* acc = part_ptr + task * L.size;
+          const T* n2b = p.norm2 + b * 3 * S;
+          for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
+            const int64_t row = b * M + m;
+            const int64_t* ids = i_ptr + row * K;
+            load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
+            if (r.n_valid == 0) continue;
+            forward_row(r, p, b, true);
+            std::copy(r.a.begin(), r.a.end(), a_ptr + row * K * S);
+            // grad A = grad_F . x_gathered^T, then through A = relu(z3) * w.
+            const T* gf = gF_ptr + row * S * Cin;
+            std::fill(r.gw.begin(), r.gw.end(), T(0));
+            for (int64_t k = 0; k < K; ++k) {
+              const T* xr = r.valid[k] ? x_ptr + (b * N + ids[k]) * Cin : nullptr;
+              for (int64_t s = 0; s < S; ++s) {
+                T ga = T(0);
+                if (xr != nullptr) {
+                  const T* gfs = gf + s * Cin;
+                  for (int64_t ci = 0; ci < Cin; ++ci) ga += gfs[ci] * xr[ci];
+                }
+                const T z = r.z3[k * S + s];
+                r.gw[k] += ga * fka_relu(z);
+                r.gz3[k * S + s] = z > T(0) ? ga * r.w[k] : T(0);
+              }
+            }
+            // Layer 3 (pooled on layer 2).
+            acc_pooled_layer(r, r.gz3, r.h2, r.g2, acc + L.fc3);
+            std::fill(r.gh.begin(), r.gh.end(), T(0));
+            for (int64_t k = 0; k < K; ++k) {
+              fka_linear_t_acc(int(S), int(S), p.fc3, int(2 * S), 0, &r.gz3[k * S], &r.gh[k * S]);
+            }
+            std::fill(r.gg.begin(), r.gg.end(), T(0));
+            fka_linear_t_acc(int(S), int(S), p.fc3, int(2 * S), int(S), r.G.data(), r.gg.data());
+            route_pool(r, r.h2, r.am2);
+            norm_backward(r, n2b, r.z2, acc + L.norm2);
+            backward_layers_1_2(r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
+          }
+        }
+      });
+      // grad_x[b, n, c] = sum over the entries (m, k) with idx = n of sum_s A[b, m, k, s] grad_F[b, m, s, c].
+      const int64_t cblocks = (Cin + kChannelBlock - 1) / kChannelBlock;
+      at::parallel_for(0, B * cblocks, 1, [&](int64_t begin, int64_t end) {
+        for (int64_t task = begin; task < end; ++task) {
+          const int64_t b = task / cblocks;
+          const int64_t c0 = (task % cblocks) * kChannelBlock, c1 = std::min(Cin, c0 + kChannelBlock);
+          for (int64_t m = 0; m < M; ++m) {
+            const int64_t row = b * M + m;
+            const T* gf = gF_ptr + row * S * Cin;
+            for (int64_t k = 0; k < K; ++k) {
+              const int64_t n = i_ptr[row * K + k];
+              if (n < 0) continue;
+              const T* a = a_ptr + (row * K + k) * S;
+              T* gx = gx_ptr + (b * N + n) * Cin;
+              for (int64_t s = 0; s < S; ++s) {
+                const T as = a[s];
+                const T* gfs = gf + s * Cin;
+                for (int64_t ci = c0; ci < c1; ++ci) gx[ci] += as * gfs[ci];
+              }
+            }
+          }
+        }
+      });
+    });
+  }
+  std::vector<at::Tensor> g = reduce_partials(partial, B, S);
+  return {grad_x, grad_u, grad_w, g[0], g[1], g[2], g[3], g[4]};
+}
+
+TORCH_LIBRARY_IMPL(pointfusion, CPU, m) {
+  m.impl("fkaconv_stats", &fkaconv_stats_cpu);
+  m.impl("_fkaconv_stats_backward", &fkaconv_stats_backward_cpu);
+  m.impl("fkaconv_aggregate", &fkaconv_aggregate_cpu);
+  m.impl("_fkaconv_aggregate_backward", &fkaconv_aggregate_backward_cpu);
+}
+
+}  // namespace pointfusion

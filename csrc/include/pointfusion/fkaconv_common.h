@@ -1,0 +1,136 @@
+// FKAConv alignment-MLP maths shared by the CPU kernels (fkaconv_cpu.cpp) and the CUDA kernels
+// (fkaconv_kernel.cu): the per-neighbour forward layers, their backward pieces, the max-pool rule and the
+// layout of the parameter-gradient partials. No torch headers (house_style §4.1).
+//
+// One support point ("row") has K neighbour entries. Per entry, with S kernel elements:
+//   z1 = fc1 u                          h1 = relu((z1 - mean1) * scale1 + shift1)
+//   g1 = max_k (h1 * w)                 (over the K entries of the row, broadcast back)
+//   z2 = fc2[:, :S] h1 + fc2[:, S:] g1  h2 = relu((z2 - mean2) * scale2 + shift2)
+//   g2 = max_k (h2 * w)
+//   z3 = fc3[:, :S] h2 + fc3[:, S:] g2  A  = relu(z3) * w
+// where u [3] are the centred, radius-normalised coordinates, w the distance weight, and each "norm" is a
+// per-sample [3, S] block (mean, scale, shift) that the Python layer builds from the masked InstanceNorm
+// statistics and affine parameters. The pooled halves fc[:, S:] g are the same for every entry of a row:
+// they are computed once per row ("pool constants" c2, c3).
+//
+// Max-pool rule: ties go to the lowest k, like torch.max, so gradients are routed to the same entry as in
+// LightConvPoint. Invalid entries take part with u = 0, w = 0 (value 0), as in the reference.
+//
+// The functions take the kernel size as `SI S`: a plain int on the CPU (any S), FixedInt<16> on the GPU,
+// where the loop bounds become compile-time constants and the per-entry arrays stay in registers.
+#pragma once
+
+#include "pointfusion/common.h"
+
+#if defined(__CUDACC__)
+#define PF_UNROLL _Pragma("unroll")
+#else
+#define PF_UNROLL
+#endif
+
+namespace pointfusion {
+
+// A compile-time int that converts to int (the kernel size S on the GPU).
+template <int V>
+struct FixedInt {
+  PF_HOST_DEVICE constexpr operator int() const { return V; }
+};
+
+template <typename T>
+PF_HOST_DEVICE inline T fka_relu(T v) {
+  return v > T(0) ? v : T(0);
+}
+
+// Pre-activation of a normalised layer: (z - mean) * scale + shift, norm = [3, S] rows (mean, scale, shift).
+template <typename T, typename SI>
+PF_HOST_DEVICE inline T fka_norm_pre(SI S, const T* norm, int s, T z) {
+  return (z - norm[s]) * norm[int(S) + s] + norm[2 * int(S) + s];
+}
+
+// Layer 1 of one entry: z1 = fc1 u, h1 = relu(norm1(z1)).
+//   fc1 [S, 3], norm1 [3, S], u [3]; out z1 [S] (may be nullptr), h1 [S]
+template <typename T, typename SI>
+PF_HOST_DEVICE inline void fka_layer1(SI S, const T* fc1, const T* norm1, const T* u, T* z1, T* h1) {
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) {
+    const T z = fc1[3 * s] * u[0] + fc1[3 * s + 1] * u[1] + fc1[3 * s + 2] * u[2];
+    if (z1 != nullptr) z1[s] = z;
+    h1[s] = fka_relu(fka_norm_pre(S, norm1, s, z));
+  }
+}
+
+// Pool constant of a row: c = fc[:, S:] g.   fc [S, 2S], g [S]; out c [S]
+template <typename T, typename SI>
+PF_HOST_DEVICE inline void fka_pool_const(SI S, const T* fc, const T* g, T* c) {
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) {
+    T acc = T(0);
+    PF_UNROLL
+    for (int j = 0; j < S; ++j) acc += fc[s * 2 * int(S) + int(S) + j] * g[j];
+    c[s] = acc;
+  }
+}
+
+// Layers 2 and 3 of one entry: z = fc[:, :S] h + c; then out = relu(norm(z)) when norm != nullptr (layer 2),
+// else out = relu(z) * w (layer 3, the alignment weights A).
+//   fc [S, 2S], c [S] pool constant, h [S]; out z [S], out [S] (either may be nullptr)
+template <typename T, typename SI>
+PF_HOST_DEVICE inline void fka_layer_pool(SI S, const T* fc, const T* c, const T* norm, T w, const T* h, T* z,
+                                          T* out) {
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) {
+    T acc = c[s];
+    PF_UNROLL
+    for (int j = 0; j < S; ++j) acc += fc[s * 2 * int(S) + j] * h[j];
+    if (z != nullptr) z[s] = acc;
+    if (out != nullptr) out[s] = norm != nullptr ? fka_relu(fka_norm_pre(S, norm, s, acc)) : fka_relu(acc) * w;
+  }
+}
+
+// Max-pool update: does entry k with value v replace the current best (v_best, k_best)? Ties go to the lower
+// k whatever the visiting order, so a tree reduction gives the same argmax as a scan.
+template <typename T>
+PF_HOST_DEVICE inline bool fka_max_better(T v, int64_t k, T v_best, int64_t k_best) {
+  return v > v_best || (v == v_best && k < k_best);
+}
+
+// gin[j] += sum_s fc[s * ld + col0 + j] * g[s] for j < ncols: the input gradient of a 1x1 layer (or half of
+// one).   fc [S, ld], g [S]; in/out gin [ncols]
+template <typename T, typename SI, typename NI>
+PF_HOST_DEVICE inline void fka_linear_t_acc(SI S, NI ncols, const T* fc, int ld, int col0, const T* g, T* gin) {
+  PF_UNROLL
+  for (int j = 0; j < ncols; ++j) {
+    T acc = T(0);
+    PF_UNROLL
+    for (int s = 0; s < S; ++s) acc += fc[s * ld + col0 + j] * g[s];
+    gin[j] += acc;
+  }
+}
+
+// Gradient through relu(norm(z)): gp = gh where the pre-activation is > 0 (torch's relu rule), else 0.
+//   norm [3, S], z [S], gh [S]; out gp [S] (may alias gh)
+template <typename T, typename SI>
+PF_HOST_DEVICE inline void fka_norm_relu_backward(SI S, const T* norm, const T* z, const T* gh, T* gp) {
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) gp[s] = fka_norm_pre(S, norm, s, z[s]) > T(0) ? gh[s] : T(0);
+}
+
+// Layout of one row of parameter-gradient partials (P values): fc1 [S, 3] | fc2 [S, 2S] | fc3 [S, 2S] |
+// norm1 [3, S] | norm2 [3, S]. Each kernel writes one such row per chunk of rows of one sample; the glue sums
+// the chunks (deterministic, in ATen) and, for fc1-3, the samples.
+struct FkaParamLayout {
+  int64_t fc1, fc2, fc3, norm1, norm2, size;
+};
+
+PF_HOST_DEVICE inline FkaParamLayout fka_param_layout(int64_t S) {
+  FkaParamLayout l;
+  l.fc1 = 0;
+  l.fc2 = l.fc1 + 3 * S;
+  l.fc3 = l.fc2 + 2 * S * S;
+  l.norm1 = l.fc3 + 2 * S * S;
+  l.norm2 = l.norm1 + 3 * S;
+  l.size = l.norm2 + 3 * S;
+  return l;
+}
+
+}  // namespace pointfusion

@@ -1,0 +1,387 @@
+"""``pointfusion.ops.fkaconv``: the FKAConv layer (LightConvPoint v0.2 maths, masked variable-length batches).
+
+Decomposition (docs/fkaconv.md). Per support point ("row") m with K neighbour entries and S kernel elements:
+
+1. ATen, cheap per-entry work (3-4 values per entry): validity masks, centred neighbour coordinates
+   q = pos[idx] - support, distances r (detached), the running-radius update, u = q / R, the distance weights w.
+2. ATen, InstanceNorm 1 statistics: z1 = fc1 u is linear in u, so its masked per-sample mean and biased
+   variance are fc1 mean(u) and diag(fc1 Cov(u) fc1^T), from the 3 x 3 moments of u. No custom op needed.
+3. ``fkaconv_stats`` (custom op): per row, the mean and the sum of squared deviations (Chan's partials) of the
+   layer-2 pre-activations z2 over the valid entries; ATen combines the rows into the per-sample mean and
+   variance deterministically. Its backward, ``_fkaconv_stats_backward``, recomputes layers 1-2 per row.
+4. ``fkaconv_aggregate`` (custom op): the whole alignment MLP and F[b, m, s, c] = sum_k x[b, idx, c] A[b, m, k, s]
+   per row, without writing the gathered features or any MLP intermediate. ``_fkaconv_aggregate_backward``
+   recomputes the MLP per row; grad_x is a deterministic gather over each point's incoming entries.
+5. ATen: the Cout x (S Cin) mixing GEMM (+ bias), and 0 for support points without a valid neighbour.
+
+Both normalised layers reach the ops as per-sample ``norm = [mean, scale, shift]`` blocks [B, 3, S] (built in
+ATen from the statistics and the affine parameters), so autograd through the statistics is plain ATen.
+
+Mixed precision: coordinates, the alignment MLP and F are computed in the dtype of ``pos`` (float32 or
+float64; autocast is disabled for that part and the ops are registered to run in float32 under autocast);
+features of any floating dtype are upcast. The mixing GEMM follows autocast. Outside autocast the output has
+the dtype of ``x``.
+
+Determinism: every kernel, forward and backward, CPU and CUDA, is free of floating-point atomics; the
+reductions run in a fixed order (per-chunk partials summed by ATen), so results are reproducible run to run.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+from .. import _config, reference
+from ._common import register_autocast_fp32
+
+__all__ = ["fkaconv"]
+
+_WEIGHT_KEYS = ("fc1", "fc2", "fc3", "bn1_weight", "bn1_bias", "bn2_weight", "bn2_bias", "alpha", "beta",
+                "norm_radius", "cv_weight", "cv_bias")
+
+
+def _fail(msg: str, exc=RuntimeError):
+    raise exc(f"pointfusion::fkaconv: {msg}")
+
+
+def _check_lengths_arg(name: str, lengths: Optional[Tensor], B: int, device) -> None:
+    if lengths is None:
+        return
+    if lengths.dtype != torch.int64:
+        _fail(f"{name} must be int64, got {lengths.dtype}")
+    if lengths.dim() != 1 or lengths.shape[0] != B:
+        _fail(f"{name} must be [B] = [{B}], got {list(lengths.shape)}")
+    if lengths.device != device:
+        _fail(f"{name} must be on {device} like the other inputs, got {lengths.device}")
+
+
+def _check_args(x, pos, support, idx, weights, lengths, support_lengths):
+    """Shape, dtype and device checks of :func:`fkaconv` (RuntimeError), before any computation."""
+    if x.dim() != 3:
+        _fail(f"x must be [B, Cin, N], got {list(x.shape)}")
+    B, Cin, N = x.shape
+    if pos.dim() != 3 or tuple(pos.shape) != (B, 3, N):
+        _fail(f"pos must be [B, 3, N] = [{B}, 3, {N}], got {list(pos.shape)}")
+    if support.dim() != 3 or support.shape[0] != B or support.shape[1] != 3:
+        _fail(f"support must be [B, 3, M] with B = {B}, got {list(support.shape)}")
+    M = support.shape[2]
+    if idx.dim() != 3 or idx.shape[0] != B or idx.shape[1] != M:
+        _fail(f"idx must be [B, M, K] = [{B}, {M}, K], got {list(idx.shape)}")
+    if idx.dtype != torch.int64:
+        _fail(f"idx must be int64, got {idx.dtype}")
+    if pos.dtype not in (torch.float32, torch.float64):
+        _fail(f"pos must be float32 or float64, got {pos.dtype}")
+    if support.dtype != pos.dtype:
+        _fail(f"support must have the dtype of pos ({pos.dtype}), got {support.dtype}")
+    if not x.dtype.is_floating_point:
+        _fail(f"x must be a floating-point tensor, got {x.dtype}")
+    for name, t in (("x", x), ("support", support), ("idx", idx)):
+        if t.device != pos.device:
+            _fail(f"{name} must be on the device of pos ({pos.device}), got {t.device}")
+    _check_lengths_arg("lengths", lengths, B, pos.device)
+    _check_lengths_arg("support_lengths", support_lengths, B, pos.device)
+
+    missing = [k for k in _WEIGHT_KEYS if k not in weights]
+    if missing:
+        _fail(f"weights lacks {missing}")
+    fc1 = weights["fc1"]
+    if fc1.dim() not in (2, 4) or fc1.shape[1] != 3 or fc1.numel() != fc1.shape[0] * 3 or fc1.shape[0] < 1:
+        _fail(f"weights['fc1'] must be [S, 3] (or Conv2d [S, 3, 1, 1]), got {list(fc1.shape)}")
+    S = fc1.shape[0]
+    for key in ("fc2", "fc3"):
+        t = weights[key]
+        if t.dim() not in (2, 4) or tuple(t.shape[:2]) != (S, 2 * S) or t.numel() != 2 * S * S:
+            _fail(f"weights['{key}'] must be [S, 2S] = [{S}, {2 * S}] (or Conv2d [S, 2S, 1, 1]), got "
+                  f"{list(t.shape)}")
+    for key in ("bn1_weight", "bn1_bias", "bn2_weight", "bn2_bias"):
+        if tuple(weights[key].shape) != (S,):
+            _fail(f"weights['{key}'] must be [S] = [{S}], got {list(weights[key].shape)}")
+    for key in ("alpha", "beta", "norm_radius"):
+        if weights[key].numel() != 1:
+            _fail(f"weights['{key}'] must have one element, got {list(weights[key].shape)}")
+    cv = weights["cv_weight"]
+    if not (cv.dim() == 3 and tuple(cv.shape[1:]) == (Cin, S)) and \
+            not (cv.dim() == 4 and tuple(cv.shape[1:]) == (Cin, 1, S)):
+        _fail(f"weights['cv_weight'] must be [Cout, Cin, S] = [Cout, {Cin}, {S}] (or Conv2d [Cout, Cin, 1, S]), "
+              f"got {list(cv.shape)}")
+    bias = weights["cv_bias"]
+    if bias is not None and tuple(bias.shape) != (cv.shape[0],):
+        _fail(f"weights['cv_bias'] must be [Cout] = [{cv.shape[0]}] or None, got {list(bias.shape)}")
+    for key in _WEIGHT_KEYS:
+        t = weights[key]
+        if t is not None and t.device != pos.device:
+            _fail(f"weights['{key}'] must be on the device of pos ({pos.device}), got {t.device}")
+
+
+def _check_values(idx: Tensor, N: int, lengths, support_lengths, M: int) -> None:
+    """Value checks (ValueError). They synchronise with the device: always run on the CPU, on CUDA only when
+    validation is on; never inside torch.compile. Unchecked out-of-range values are treated as missing."""
+    if torch.compiler.is_compiling():
+        return
+    if idx.device.type != "cpu" and not _config.validation_enabled():
+        return
+    for name, lengths_, size, size_name in (("lengths", lengths, N, "N"), ("support_lengths", support_lengths, M,
+                                                                            "M")):
+        if lengths_ is not None and lengths_.numel():
+            lo, hi = int(lengths_.min()), int(lengths_.max())
+            if lo < 0 or hi > size:
+                _fail(f"{name} must lie in [0, {size_name}] = [0, {size}], got values in [{lo}, {hi}]", ValueError)
+    if idx.numel():
+        lo, hi = int(idx.min()), int(idx.max())
+        if lo < -1 or hi >= N:
+            _fail(f"idx must lie in [-1, N) = [-1, {N}), got values in [{lo}, {hi}]", ValueError)
+
+
+def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[str, Optional[Tensor]], *,
+            lengths: Optional[Tensor] = None, support_lengths: Optional[Tensor] = None, training: bool = False,
+            momentum: float = 0.1, eps: float = 1e-5) -> tuple[Tensor, Tensor]:
+    """FKAConv of padded, variable-length clouds with the fused kernels: the functional form of
+    :class:`pointfusion.nn.FKAConv`, with the contract of :func:`pointfusion.reference.fkaconv`.
+
+    A point (input or support) is valid when its index is below its cloud's length and its coordinates are
+    finite. A neighbour entry ``idx[b, m, k]`` is valid when it names a valid point and its support point is
+    valid. Invalid entries are excluded from the max-pools, F = X^T A, both InstanceNorm statistics and the
+    running radius, and receive no gradient. Relative to LightConvPoint (identical when everything is valid):
+    distance weights are renormalised to sum to the number of valid neighbours Kv; one valid entry in a sample
+    gives the affine bias (zero variance); a support point without valid neighbour outputs exactly 0.
+
+    Args:
+        x: [B, Cin, N] features, any floating dtype (computed in the dtype of ``pos``).
+        pos: [B, 3, N] float32/float64 input coordinates.
+        support: [B, 3, M], dtype of ``pos``: support-point coordinates.
+        idx: [B, M, K] int64 neighbour indices into the N points, -1 = none. Values must lie in [-1, N)
+            (checked on the CPU, and on CUDA while validation is on; otherwise out-of-range = missing).
+        weights: dict with fc1 [S, 3], fc2 and fc3 [S, 2S] (Conv2d shapes accepted), bn1_weight, bn1_bias,
+            bn2_weight, bn2_bias [S], alpha, beta, norm_radius (one element each), cv_weight [Cout, Cin, S]
+            ([Cout, Cin, 1, S] accepted), cv_bias [Cout] or None (see ``pointfusion.reference.lcp_weights``).
+        lengths: optional int64 [B], valid input points per cloud (default N).
+        support_lengths: optional int64 [B], valid support points per cloud (default M).
+        training: update the running radius (before using it) as LightConvPoint does in training mode.
+        momentum: running-radius momentum.
+        eps: InstanceNorm epsilon (both norms).
+
+    Returns:
+        (out, new_norm_radius): out [B, Cout, M]; new_norm_radius detached, with the shape and dtype of
+        ``weights["norm_radius"]`` (unchanged in eval mode). Gradients reach x, pos, support and every weight
+        except norm_radius (distances and radius are detached, as in LightConvPoint).
+
+    Raises:
+        RuntimeError: bad shapes, dtypes or devices. ValueError: lengths or idx values out of range.
+    """
+    if _config.use_reference():
+        return reference.fkaconv(x, pos, support, idx, weights, lengths=lengths, support_lengths=support_lengths,
+                                 training=training, momentum=momentum, eps=eps)
+    _check_args(x, pos, support, idx, weights, lengths, support_lengths)
+    B, Cin, N = x.shape
+    M, K = idx.shape[1], idx.shape[2]
+    _check_values(idx, N, lengths, support_lengths, M)
+    cdt, dev = pos.dtype, pos.device
+    out_dtype = x.dtype
+    if N == 0:  # no input point: one invalid point keeps the gathers in range
+        x = torch.nn.functional.pad(x, (0, 1))
+        pos = torch.nn.functional.pad(pos, (0, 1), value=float("nan"))
+        N = 1
+    if K == 0:  # no neighbour slot: one missing neighbour keeps the max over K defined
+        idx = torch.nn.functional.pad(idx, (0, 1), value=-1)
+        K = 1
+
+    with torch.autocast(dev.type, enabled=False):
+        wd = {k: (v.to(cdt) if v is not None else None) for k, v in weights.items() if k in _WEIGHT_KEYS}
+        fc1 = wd["fc1"].reshape(-1, 3)
+        S = fc1.shape[0]
+        fc2 = wd["fc2"].reshape(S, 2 * S)
+        fc3 = wd["fc3"].reshape(S, 2 * S)
+
+        # 1. validity, centred coordinates, distances, radius, distance weights.
+        point_ok = torch.isfinite(pos).all(1)  # [B, N]
+        support_ok = torch.isfinite(support).all(1)  # [B, M]
+        if lengths is not None:
+            point_ok = point_ok & (torch.arange(N, device=dev) < lengths[:, None])
+        if support_lengths is not None:
+            support_ok = support_ok & (torch.arange(M, device=dev) < support_lengths[:, None])
+        in_range = (idx >= 0) & (idx < N)
+        idx_safe = torch.where(in_range, idx, 0)
+        entry_ok = (in_range & support_ok[:, :, None]
+                    & torch.gather(point_ok, 1, idx_safe.reshape(B, M * K)).reshape(B, M, K))  # [B, M, K]
+        idx_c = torch.where(entry_ok, idx, -1)
+        n_valid = entry_ok.sum(2)  # [B, M]
+        row_ok = n_valid > 0
+
+        nbr = torch.gather(pos.transpose(1, 2), 1, idx_safe.reshape(B, M * K, 1).expand(B, M * K, 3))
+        q = torch.where(entry_ok[..., None], nbr.reshape(B, M, K, 3) - support.transpose(1, 2)[:, :, None, :], 0.0)
+        r = q.detach().square().sum(-1).sqrt()  # [B, M, K]; detached as in LightConvPoint
+
+        stored_radius = weights["norm_radius"]
+        radius = wd["norm_radius"].detach().reshape(())
+        if training:
+            r_max = torch.where(entry_ok, r, 0.0).amax(2)  # r >= 0: rows with a valid entry keep their max
+            n_rows = row_ok.sum()
+            mean_r = torch.where(row_ok, r_max, 0.0).sum() / n_rows.clamp_min(1)
+            radius = torch.where(n_rows > 0, radius * (1 - momentum) + mean_r * momentum, radius)
+        u = q / radius  # [B, M, K, 3]
+
+        w = torch.where(entry_ok, torch.sigmoid(-wd["alpha"].reshape(()) * r + wd["beta"].reshape(())), 0.0)
+        w_sum = w.sum(2, keepdim=True)
+        w_sum = w_sum + (w_sum == 0) + 1e-6
+        w = w / w_sum * n_valid[..., None].to(cdt)  # [B, M, K], 0 where invalid
+
+        # 2. InstanceNorm 1 from the moments of u (z1 = fc1 u is linear).
+        mask = entry_ok[..., None].to(cdt)  # [B, M, K, 1]
+        count = mask.sum((1, 2, 3)).clamp_min(1)  # [B]
+        mean_u = (u * mask).sum((1, 2)) / count[:, None]  # [B, 3]
+        centred = (u - mean_u[:, None, None]) * mask
+        cov = torch.einsum("bmkd,bmke->bde", centred, centred) / count[:, None, None]  # [B, 3, 3]
+        mean1 = mean_u @ fc1.t()  # [B, S]
+        var1 = torch.einsum("sd,bde,se->bs", fc1, cov, fc1).clamp_min(0)
+        norm1 = torch.stack([mean1, wd["bn1_weight"] / torch.sqrt(var1 + eps), wd["bn1_bias"].expand(B, S)], 1)
+
+        # 3. InstanceNorm 2 from the per-row partials (Chan's parallel combination).
+        row_mean, row_m2 = torch.ops.pointfusion.fkaconv_stats.default(u, w, idx_c, fc1, norm1, fc2)
+        n_row = n_valid.to(cdt)[..., None]  # [B, M, 1]
+        n_tot = n_row.sum(1).clamp_min(1)  # [B, 1]
+        mean2 = (n_row * row_mean).sum(1) / n_tot  # [B, S]
+        var2 = (row_m2.sum(1) + (n_row * (row_mean - mean2[:, None]).square()).sum(1)) / n_tot
+        norm2 = torch.stack([mean2, wd["bn2_weight"] / torch.sqrt(var2 + eps), wd["bn2_bias"].expand(B, S)], 1)
+
+        # 4. alignment MLP + aggregation.
+        x_t = x.to(cdt).transpose(1, 2).contiguous()  # [B, N, Cin]
+        feat = torch.ops.pointfusion.fkaconv_aggregate.default(x_t, u, w, idx_c, fc1, norm1, fc2, norm2, fc3)
+
+    # 5. the mixing GEMM, out[b] = W' F[b]^T with W' [Cout, S * Cin] (follows autocast).
+    cv = wd["cv_weight"]
+    cout = cv.shape[0]
+    w_mix = cv.reshape(cout, Cin, S).permute(0, 2, 1).reshape(cout, S * Cin)
+    out = torch.matmul(w_mix, feat.reshape(B, M, S * Cin).transpose(1, 2))  # [B, Cout, M]
+    if wd["cv_bias"] is not None:
+        out = out + wd["cv_bias"].to(out.dtype)[:, None]
+    out = torch.where(row_ok[:, None], out, 0.0)
+    if not torch.is_autocast_enabled(dev.type):
+        out = out.to(out_dtype)
+    new_radius = radius.detach().reshape(stored_radius.shape).to(stored_radius.dtype)
+    return out, new_radius
+
+
+# ---- fake kernels: the same checks as csrc/fkaconv.cpp, then the output shapes -------------------------------------
+def _c(op: str, cond, msg: str) -> None:
+    torch._check(cond, lambda: f"pointfusion::{op}: {msg}")
+
+
+def _check_same(op: str, name: str, t: Tensor, u: Tensor) -> None:
+    _c(op, t.dtype == u.dtype, f"{name} must have the dtype of u ({u.dtype}), got {t.dtype}")
+    _c(op, t.device == u.device, f"{name} must be on the device of u ({u.device}), got {t.device}")
+
+
+def _check_inputs(op, x, u, w, idx, fc1, norm1, fc2, norm2, fc3) -> None:
+    _c(op, u.dim() == 4 and u.shape[3] == 3, f"u must be [B, M, K, 3], got {list(u.shape)}")
+    _c(op, u.dtype in (torch.float32, torch.float64), f"u must be float32 or float64, got {u.dtype}")
+    B, M, K = u.shape[0], u.shape[1], u.shape[2]
+    _c(op, w.dim() == 3 and tuple(w.shape) == (B, M, K), f"w must be [B, M, K] = [{B}, {M}, {K}], got {list(w.shape)}")
+    _c(op, idx.dim() == 3 and tuple(idx.shape) == (B, M, K),
+       f"idx must be [B, M, K] = [{B}, {M}, {K}], got {list(idx.shape)}")
+    _c(op, idx.dtype == torch.int64, f"idx must be int64, got {idx.dtype}")
+    _c(op, fc1.dim() == 2 and fc1.shape[1] == 3 and fc1.shape[0] >= 1,
+       f"fc1 must be [S, 3] with S >= 1, got {list(fc1.shape)}")
+    S = fc1.shape[0]
+    _c(op, norm1.dim() == 3 and tuple(norm1.shape) == (B, 3, S),
+       f"norm1 must be [B, 3, S] = [{B}, 3, {S}], got {list(norm1.shape)}")
+    _c(op, fc2.dim() == 2 and tuple(fc2.shape) == (S, 2 * S), f"fc2 must be [S, 2S] = [{S}, {2 * S}], got {list(fc2.shape)}")
+    if norm2 is not None:
+        _c(op, norm2.dim() == 3 and tuple(norm2.shape) == (B, 3, S),
+           f"norm2 must be [B, 3, S] = [{B}, 3, {S}], got {list(norm2.shape)}")
+    if fc3 is not None:
+        _c(op, fc3.dim() == 2 and tuple(fc3.shape) == (S, 2 * S),
+           f"fc3 must be [S, 2S] = [{S}, {2 * S}], got {list(fc3.shape)}")
+    if x is not None:
+        _c(op, x.dim() == 3 and x.shape[0] == B, f"x must be [B, N, Cin] with B = {B}, got {list(x.shape)}")
+        _check_same(op, "x", x, u)
+    _check_same(op, "w", w, u)
+    _c(op, idx.device == u.device, f"idx must be on the device of u ({u.device}), got {idx.device}")
+    for name, t in (("fc1", fc1), ("norm1", norm1), ("fc2", fc2), ("norm2", norm2), ("fc3", fc3)):
+        if t is not None:
+            _check_same(op, name, t, u)
+
+
+def _check_like(op: str, name: str, t: Tensor, sizes: tuple, u: Tensor) -> None:
+    _c(op, tuple(t.shape) == tuple(sizes), f"{name} must be {list(sizes)}, got {list(t.shape)}")
+    _check_same(op, name, t, u)
+
+
+@torch.library.register_fake("pointfusion::fkaconv_stats")
+def _stats_fake(u, w, idx, fc1, norm1, fc2):
+    _check_inputs("fkaconv_stats", None, u, w, idx, fc1, norm1, fc2, None, None)
+    shape = (u.shape[0], u.shape[1], fc1.shape[0])
+    return u.new_empty(shape), u.new_empty(shape)
+
+
+@torch.library.register_fake("pointfusion::_fkaconv_stats_backward")
+def _stats_backward_fake(grad_mean, grad_m2, mean, u, w, idx, fc1, norm1, fc2):
+    op = "_fkaconv_stats_backward"
+    _check_inputs(op, None, u, w, idx, fc1, norm1, fc2, None, None)
+    shape = (u.shape[0], u.shape[1], fc1.shape[0])
+    for name, t in (("grad_mean", grad_mean), ("grad_m2", grad_m2), ("mean", mean)):
+        _check_like(op, name, t, shape, u)
+    return (torch.empty_like(u, memory_format=torch.contiguous_format),
+            torch.empty_like(w, memory_format=torch.contiguous_format),
+            fc1.new_empty(fc1.shape), norm1.new_empty(norm1.shape), fc2.new_empty(fc2.shape))
+
+
+@torch.library.register_fake("pointfusion::fkaconv_aggregate")
+def _aggregate_fake(x, u, w, idx, fc1, norm1, fc2, norm2, fc3):
+    _check_inputs("fkaconv_aggregate", x, u, w, idx, fc1, norm1, fc2, norm2, fc3)
+    return u.new_empty((u.shape[0], u.shape[1], fc1.shape[0], x.shape[2]))
+
+
+@torch.library.register_fake("pointfusion::_fkaconv_aggregate_backward")
+def _aggregate_backward_fake(grad_F, x, u, w, idx, fc1, norm1, fc2, norm2, fc3):
+    op = "_fkaconv_aggregate_backward"
+    _check_inputs(op, x, u, w, idx, fc1, norm1, fc2, norm2, fc3)
+    _check_like(op, "grad_F", grad_F, (u.shape[0], u.shape[1], fc1.shape[0], x.shape[2]), u)
+    return tuple(torch.empty_like(t, memory_format=torch.contiguous_format)
+                 for t in (x, u, w, fc1, norm1, fc2, norm2, fc3))
+
+
+# ---- autograd: each backward is a custom op that recomputes the MLP (nothing per entry is saved) ---------------
+def _stats_setup_context(ctx, inputs, output):
+    u, w, idx, fc1, norm1, fc2 = inputs
+    ctx.save_for_backward(u, w, idx, fc1, norm1, fc2, output[0])
+
+
+def _stats_backward(ctx, grad_mean, grad_m2):
+    u, w, idx, fc1, norm1, fc2, mean = ctx.saved_tensors
+    grad_mean = torch.zeros_like(mean) if grad_mean is None else grad_mean
+    grad_m2 = torch.zeros_like(mean) if grad_m2 is None else grad_m2
+    gu, gw, gfc1, gnorm1, gfc2 = torch.ops.pointfusion._fkaconv_stats_backward.default(
+        grad_mean, grad_m2, mean, u, w, idx, fc1, norm1, fc2)
+    need = ctx.needs_input_grad
+    return (gu if need[0] else None, gw if need[1] else None, None, gfc1 if need[3] else None,
+            gnorm1 if need[4] else None, gfc2 if need[5] else None)
+
+
+def _aggregate_setup_context(ctx, inputs, output):
+    ctx.save_for_backward(*inputs)
+
+
+def _aggregate_backward(ctx, grad_F):
+    x, u, w, idx, fc1, norm1, fc2, norm2, fc3 = ctx.saved_tensors
+    grads = torch.ops.pointfusion._fkaconv_aggregate_backward.default(grad_F, x, u, w, idx, fc1, norm1, fc2,
+                                                                      norm2, fc3)
+    grads = list(grads[:3]) + [None] + list(grads[3:])  # idx has no gradient
+    return tuple(g if need else None for g, need in zip(grads, ctx.needs_input_grad))
+
+
+def _no_double_backward(op: str):
+    def backward(ctx, *grads):
+        raise RuntimeError(f"pointfusion::{op}: double backward is not supported")
+
+    return backward
+
+
+torch.library.register_autograd("pointfusion::fkaconv_stats", _stats_backward, setup_context=_stats_setup_context)
+torch.library.register_autograd("pointfusion::fkaconv_aggregate", _aggregate_backward,
+                                setup_context=_aggregate_setup_context)
+for _op in ("_fkaconv_stats_backward", "_fkaconv_aggregate_backward"):
+    torch.library.register_autograd(f"pointfusion::{_op}", _no_double_backward(_op[1:]),
+                                    setup_context=lambda ctx, inputs, output: None)
+register_autocast_fp32("fkaconv_stats")
+register_autocast_fp32("fkaconv_aggregate")
