@@ -24,15 +24,48 @@ constexpr int64_t kRowsPerChunk = 16;   // rows per parameter-gradient partial
 constexpr int64_t kRowGrain = 16;       // rows per parallel task in the forward kernels
 constexpr int64_t kChannelBlock = 16;   // channels per task of the grad_x pass
 
+// Weights in both layouts: transposed (input-major) for the forward layers, as given for the backward.
 template <typename T>
 struct Weights {
   const T* fc1;    // [S, 3]
   const T* fc2;    // [S, 2S]
   const T* fc3;    // [S, 2S], nullptr for the stats ops
+  const T* fc1t;   // [3, S]
+  const T* fc2t;   // [2S, S]
+  const T* fc3t;   // [2S, S], nullptr for the stats ops
   const T* norm1;  // [B, 3, S]
   const T* norm2;  // [B, 3, S], nullptr for the stats ops
   int64_t S;
 };
+
+// The transposed weight copies a Weights points to (tiny: 4 S^2 + 3 S values).
+struct TransposedWeights {
+  at::Tensor fc1t, fc2t, fc3t;
+  TransposedWeights(const at::Tensor& fc1, const at::Tensor& fc2, const at::Tensor* fc3)
+      : fc1t(fc1.t().contiguous()), fc2t(fc2.t().contiguous()), fc3t(fc3 ? fc3->t().contiguous() : at::Tensor()) {}
+};
+
+// sum_c a[c] * b[c] with 8 independent partial sums (vectorisable without reassociating a single sum).
+template <typename T>
+T dot(const T* a, const T* b, int64_t n) {
+  T part[8] = {T(0), T(0), T(0), T(0), T(0), T(0), T(0), T(0)};
+  int64_t c = 0;
+  for (; c + 8 <= n; c += 8) {
+    for (int l = 0; l < 8; ++l) part[l] += a[c + l] * b[c + l];
+  }
+  for (int l = 0; c < n; ++c, ++l) part[l] += a[c] * b[c];
+  return ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
+}
+
+// Calls f(S) with S = 16 as a compile-time constant (fully unrolled per-entry loops), else as a runtime int.
+template <typename F>
+void dispatch_kernel_size(int64_t S, F&& f) {
+  if (S == 16) {
+    f(FixedInt<16>{});
+  } else {
+    f(int(S));
+  }
+}
 
 // The intermediates of one row (forward and backward), [K, S] unless noted.
 template <typename T>
@@ -63,50 +96,65 @@ void load_row(Row<T>& r, const T* u, const T* w, const int64_t* idx) {
   }
 }
 
-template <typename T>
-void max_pool(const Row<T>& r, const std::vector<T>& h, std::vector<T>& g, std::vector<int64_t>& am) {
-  const int64_t S = r.S;
-  for (int64_t s = 0; s < S; ++s) {
-    T best = h[s] * r.w[0];
-    int64_t best_k = 0;
-    for (int64_t k = 1; k < r.K; ++k) {
-      const T v = h[k * S + s] * r.w[k];
-      if (fka_max_better(v, k, best, best_k)) {
-        best = v;
-        best_k = k;
-      }
+// y[i] += a * x[i]; restrict parameters (kept through inlining) let the compiler vectorise it.
+template <typename T, typename SI>
+inline void axpy(SI n_, T a, const T* __restrict__ x, T* __restrict__ y) {
+  const int n = n_;
+  PF_UNROLL
+  for (int i = 0; i < n; ++i) y[i] += a * x[i];
+}
+
+// g[s] = max_k h[k, s] * w[k], am[s] its first argmax (entries visited in increasing k, strict >).
+template <typename T, typename SI>
+void max_pool(SI S_, const Row<T>& r, const std::vector<T>& h, std::vector<T>& g, std::vector<int64_t>& am) {
+  const int S = S_;
+  T best[FkaCap<SI>::value];
+  int64_t best_k[FkaCap<SI>::value];
+  for (int s = 0; s < S; ++s) {
+    best[s] = h[s] * r.w[0];
+    best_k[s] = 0;
+  }
+  for (int64_t k = 1; k < r.K; ++k) {
+    const T* hk = &h[k * S];
+    const T wk = r.w[k];
+    PF_UNROLL
+    for (int s = 0; s < S; ++s) {
+      const T v = hk[s] * wk;
+      const bool better = fka_max_better(v, k, best[s], best_k[s]);
+      best[s] = better ? v : best[s];
+      best_k[s] = better ? k : best_k[s];
     }
-    g[s] = best;
-    am[s] = best_k;
+  }
+  for (int s = 0; s < S; ++s) {
+    g[s] = best[s];
+    am[s] = best_k[s];
   }
 }
 
 // Forward of one loaded row of sample b: up to z2 (full = false, the stats ops) or up to A (full = true).
-template <typename T>
-void forward_row(Row<T>& r, const Weights<T>& p, int64_t b, bool full) {
-  const int S = int(r.S);
+template <typename T, typename SI>
+void forward_row(SI S, Row<T>& r, const Weights<T>& p, int64_t b, bool full) {
   const T* n1 = p.norm1 + b * 3 * S;
-  for (int64_t k = 0; k < r.K; ++k) fka_layer1(S, p.fc1, n1, &r.u[3 * k], &r.z1[k * S], &r.h1[k * S]);
-  max_pool(r, r.h1, r.g1, r.am1);
-  fka_pool_const(S, p.fc2, r.g1.data(), r.c2.data());
+  for (int64_t k = 0; k < r.K; ++k) fka_layer1(S, p.fc1t, n1, &r.u[3 * k], &r.z1[k * S], &r.h1[k * S]);
+  max_pool(S, r, r.h1, r.g1, r.am1);
+  fka_pool_const(S, p.fc2t, r.g1.data(), r.c2.data());
   const T* n2 = full ? p.norm2 + b * 3 * S : nullptr;
   for (int64_t k = 0; k < r.K; ++k) {
-    fka_layer_pool(S, p.fc2, r.c2.data(), n2, T(0), &r.h1[k * S], &r.z2[k * S], full ? &r.h2[k * S] : nullptr);
+    fka_layer_pool(S, p.fc2t, r.c2.data(), n2, T(0), &r.h1[k * S], &r.z2[k * S], full ? &r.h2[k * S] : nullptr);
   }
   if (!full) return;
-  max_pool(r, r.h2, r.g2, r.am2);
-  fka_pool_const(S, p.fc3, r.g2.data(), r.c3.data());
+  max_pool(S, r, r.h2, r.g2, r.am2);
+  fka_pool_const(S, p.fc3t, r.g2.data(), r.c3.data());
   for (int64_t k = 0; k < r.K; ++k) {
-    fka_layer_pool(S, p.fc3, r.c3.data(), static_cast<const T*>(nullptr), r.w[k], &r.h2[k * S], &r.z3[k * S],
+    fka_layer_pool(S, p.fc3t, r.c3.data(), static_cast<const T*>(nullptr), r.w[k], &r.h2[k * S], &r.z3[k * S],
                    &r.a[k * S]);
   }
 }
 
 // Gradient of a max-pool g[j] = h[am[j], j] * w[am[j]] with upstream gg: routed to its argmax entry.
-template <typename T>
-void route_pool(Row<T>& r, const std::vector<T>& h, const std::vector<int64_t>& am) {
-  const int64_t S = r.S;
-  for (int64_t j = 0; j < S; ++j) {
+template <typename T, typename SI>
+void route_pool(SI S, Row<T>& r, const std::vector<T>& h, const std::vector<int64_t>& am) {
+  for (int j = 0; j < S; ++j) {
     const int64_t k = am[j];
     r.gh[k * S + j] += r.gg[j] * r.w[k];
     r.gw[k] += r.gg[j] * h[k * S + j];
@@ -115,54 +163,66 @@ void route_pool(Row<T>& r, const std::vector<T>& h, const std::vector<int64_t>& 
 
 // acc[s * 2S + j] += sum_k gz[k, s] * h[k, j] and acc[s * 2S + S + j] += G[s] * g[j], with G = sum_k gz
 // (left in r.G): the weight gradient of a pooled layer.
-template <typename T>
-void acc_pooled_layer(Row<T>& r, const std::vector<T>& gz, const std::vector<T>& h, const std::vector<T>& g,
+template <typename T, typename SI>
+void acc_pooled_layer(SI S_, Row<T>& r, const std::vector<T>& gz, const std::vector<T>& h, const std::vector<T>& g,
                       T* acc) {
-  const int64_t S = r.S;
-  std::fill(r.G.begin(), r.G.end(), T(0));
+  const int S = S_;
+  T G[FkaCap<SI>::value];
+  for (int s = 0; s < S; ++s) G[s] = T(0);
   for (int64_t k = 0; k < r.K; ++k) {
-    for (int64_t s = 0; s < S; ++s) {
-      const T v = gz[k * S + s];
-      r.G[s] += v;
-      T* row = acc + s * 2 * S;
-      for (int64_t j = 0; j < S; ++j) row[j] += v * h[k * S + j];
+    const T* gzk = &gz[k * S];
+    const T* hk = &h[k * S];
+    for (int s = 0; s < S; ++s) {
+      G[s] += gzk[s];
+      axpy(S, gzk[s], hk, acc + s * 2 * S);
     }
   }
-  for (int64_t s = 0; s < S; ++s) {
-    for (int64_t j = 0; j < S; ++j) acc[s * 2 * S + S + j] += r.G[s] * g[j];
+  for (int s = 0; s < S; ++s) {
+    axpy(S, G[s], g.data(), acc + s * 2 * S + S);
+    r.G[s] = G[s];
   }
 }
 
 // Backward of a normalised layer (relu(norm(z))) given r.gh: accumulates the norm gradient (mean, scale,
 // shift) into acc [3, S] and leaves grad z in r.gz.
-template <typename T>
-void norm_backward(Row<T>& r, const T* norm, const std::vector<T>& z, T* acc) {
-  const int S = int(r.S);
+template <typename T, typename SI>
+void norm_backward(SI S_, Row<T>& r, const T* norm, const std::vector<T>& z, T* acc) {
+  const int S = S_;
+  constexpr int cap = FkaCap<SI>::value;
+  T g_mean[cap], g_scale[cap], g_shift[cap];
+  for (int s = 0; s < S; ++s) g_mean[s] = g_scale[s] = g_shift[s] = T(0);
   for (int64_t k = 0; k < r.K; ++k) {
-    fka_norm_relu_backward(S, norm, &z[k * S], &r.gh[k * S], &r.gz[k * S]);
+    const T* zk = &z[k * S];
+    const T* ghk = &r.gh[k * S];
+    T* gzk = &r.gz[k * S];
+    PF_UNROLL
     for (int s = 0; s < S; ++s) {
-      const T gp = r.gz[k * S + s];
-      acc[s] -= gp * norm[S + s];
-      acc[S + s] += gp * (z[k * S + s] - norm[s]);
-      acc[2 * S + s] += gp;
-      r.gz[k * S + s] = gp * norm[S + s];
+      const T gp = fka_norm_pre(S, norm, s, zk[s]) > T(0) ? ghk[s] : T(0);
+      g_mean[s] -= gp * norm[S + s];
+      g_scale[s] += gp * (zk[s] - norm[s]);
+      g_shift[s] += gp;
+      gzk[s] = gp * norm[S + s];
     }
+  }
+  for (int s = 0; s < S; ++s) {
+    acc[s] += g_mean[s];
+    acc[S + s] += g_scale[s];
+    acc[2 * S + s] += g_shift[s];
   }
 }
 
 // Layers 2 (from r.gz = grad z2) and 1 of the backward of one row, then grad_u/grad_w of its entries.
-template <typename T>
-void backward_layers_1_2(Row<T>& r, const Weights<T>& p, int64_t b, const FkaParamLayout& L, T* acc, T* gu,
+template <typename T, typename SI>
+void backward_layers_1_2(SI S, Row<T>& r, const Weights<T>& p, int64_t b, const FkaParamLayout& L, T* acc, T* gu,
                          T* gw) {
-  const int S = int(r.S);
   const int64_t K = r.K;
-  acc_pooled_layer(r, r.gz, r.h1, r.g1, acc + L.fc2);
+  acc_pooled_layer(S, r, r.gz, r.h1, r.g1, acc + L.fc2);
   std::fill(r.gh.begin(), r.gh.end(), T(0));
   for (int64_t k = 0; k < K; ++k) fka_linear_t_acc(S, S, p.fc2, 2 * S, 0, &r.gz[k * S], &r.gh[k * S]);
   std::fill(r.gg.begin(), r.gg.end(), T(0));
   fka_linear_t_acc(S, S, p.fc2, 2 * S, S, r.G.data(), r.gg.data());
-  route_pool(r, r.h1, r.am1);
-  norm_backward(r, p.norm1 + b * 3 * S, r.z1, acc + L.norm1);
+  route_pool(S, r, r.h1, r.am1);
+  norm_backward(S, r, p.norm1 + b * 3 * S, r.z1, acc + L.norm1);
   for (int64_t k = 0; k < K; ++k) {
     for (int s = 0; s < S; ++s) {
       for (int d = 0; d < 3; ++d) acc[L.fc1 + 3 * s + d] += r.gz[k * S + s] * r.u[3 * k + d];
@@ -176,9 +236,14 @@ void backward_layers_1_2(Row<T>& r, const Weights<T>& p, int64_t b, const FkaPar
 
 template <typename T>
 Weights<T> weights_of(const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
-                      const at::Tensor* norm2, const at::Tensor* fc3) {
-  return Weights<T>{fc1.data_ptr<T>(), fc2.data_ptr<T>(), fc3 ? fc3->data_ptr<T>() : nullptr,
+                      const at::Tensor* norm2, const at::Tensor* fc3, const TransposedWeights& t) {
+  return Weights<T>{fc1.data_ptr<T>(),  fc2.data_ptr<T>(),  fc3 ? fc3->data_ptr<T>() : nullptr,
+                    t.fc1t.data_ptr<T>(), t.fc2t.data_ptr<T>(), fc3 ? t.fc3t.data_ptr<T>() : nullptr,
                     norm1.data_ptr<T>(), norm2 ? norm2->data_ptr<T>() : nullptr, fc1.size(0)};
+}
+
+void check_cpu_kernel_size(const char* op, int64_t S) {
+  PF_CHECK(S <= kFkaMaxS, op, "the CPU kernels support S <= ", kFkaMaxS, " kernel elements, got S = ", S);
 }
 
 // Sums the [B, chunks, P] partials into the parameter gradients (fc1, norm1, fc2, norm2, fc3).
@@ -201,6 +266,7 @@ std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const 
   constexpr const char* op = "fkaconv_stats";
   check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  check_cpu_kernel_size(op, fc1.size(0));
   check_fkaconv_idx_values_cpu(op, idx, -1);
   const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
   at::Tensor mean = at::zeros({B, M, S}, u.options());
@@ -208,35 +274,38 @@ std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const 
   if (B * M == 0 || K == 0) return {mean, m2};
   const at::Tensor uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
   const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
+  const TransposedWeights tw(f1, f2, nullptr);
   AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_cpu", [&] {
     using T = scalar_t;
-    const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr);
+    const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr, tw);
     const T* u_ptr = uc.data_ptr<T>();
     const T* w_ptr = wc.data_ptr<T>();
     const int64_t* i_ptr = ic.data_ptr<int64_t>();
     T* mean_ptr = mean.data_ptr<T>();
     T* m2_ptr = m2.data_ptr<T>();
-    at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
-      Row<T> r(K, S);
-      for (int64_t row = begin; row < end; ++row) {
-        load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
-        if (r.n_valid == 0) continue;
-        forward_row(r, p, row / M, false);
-        T* mu = mean_ptr + row * S;
-        T* sq = m2_ptr + row * S;
-        for (int64_t k = 0; k < K; ++k) {
-          if (!r.valid[k]) continue;
-          for (int64_t s = 0; s < S; ++s) mu[s] += r.z2[k * S + s];
-        }
-        for (int64_t s = 0; s < S; ++s) mu[s] /= T(r.n_valid);
-        for (int64_t k = 0; k < K; ++k) {
-          if (!r.valid[k]) continue;
-          for (int64_t s = 0; s < S; ++s) {
-            const T d = r.z2[k * S + s] - mu[s];
-            sq[s] += d * d;
+    dispatch_kernel_size(S, [&](auto SS) {
+      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
+        Row<T> r(K, S);
+        for (int64_t row = begin; row < end; ++row) {
+          load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
+          if (r.n_valid == 0) continue;
+          forward_row(SS, r, p, row / M, false);
+          T* mu = mean_ptr + row * S;
+          T* sq = m2_ptr + row * S;
+          for (int64_t k = 0; k < K; ++k) {
+            if (!r.valid[k]) continue;
+            for (int64_t s = 0; s < S; ++s) mu[s] += r.z2[k * S + s];
+          }
+          for (int64_t s = 0; s < S; ++s) mu[s] /= T(r.n_valid);
+          for (int64_t k = 0; k < K; ++k) {
+            if (!r.valid[k]) continue;
+            for (int64_t s = 0; s < S; ++s) {
+              const T d = r.z2[k * S + s] - mu[s];
+              sq[s] += d * d;
+            }
           }
         }
-      }
+      });
     });
   });
   return {mean, m2};
@@ -249,6 +318,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
   constexpr const char* op = "_fkaconv_stats_backward";
   check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  check_cpu_kernel_size(op, fc1.size(0));
   const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
   check_fkaconv_like(op, "grad_mean", grad_mean, {B, M, S}, u);
   check_fkaconv_like(op, "grad_m2", grad_m2, {B, M, S}, u);
@@ -263,9 +333,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
     const at::Tensor uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
     const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
     const at::Tensor gmc = grad_mean.contiguous(), gsc = grad_m2.contiguous(), mc = mean.contiguous();
+    const TransposedWeights tw(f1, f2, nullptr);
     AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_backward_cpu", [&] {
       using T = scalar_t;
-      const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr);
+      const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr, tw);
       const T* u_ptr = uc.data_ptr<T>();
       const T* w_ptr = wc.data_ptr<T>();
       const int64_t* i_ptr = ic.data_ptr<int64_t>();
@@ -275,30 +346,32 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
       T* gu_ptr = grad_u.data_ptr<T>();
       T* gw_ptr = grad_w.data_ptr<T>();
       T* part_ptr = partial.data_ptr<T>();
-      at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
-        Row<T> r(K, S);
-        for (int64_t task = begin; task < end; ++task) {
-          const int64_t b = task / chunks, c = task % chunks;
-          T* acc = part_ptr + task * L.size;
-          for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
-            const int64_t row = b * M + m;
-            load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
-            if (r.n_valid == 0) continue;
-            forward_row(r, p, b, false);
-            // mean = sum z2 / n and m2 = sum (z2 - mean)^2 over the valid entries; sum (z2 - mean) = 0.
-            const T* gm = gm_ptr + row * S;
-            const T* gs = gs_ptr + row * S;
-            const T* mu = mean_ptr + row * S;
-            std::fill(r.gw.begin(), r.gw.end(), T(0));
-            for (int64_t k = 0; k < K; ++k) {
-              for (int64_t s = 0; s < S; ++s) {
-                r.gz[k * S + s] =
-                    r.valid[k] ? gm[s] / T(r.n_valid) + T(2) * gs[s] * (r.z2[k * S + s] - mu[s]) : T(0);
+      dispatch_kernel_size(S, [&](auto SS) {
+        at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
+          Row<T> r(K, S);
+          for (int64_t task = begin; task < end; ++task) {
+            const int64_t b = task / chunks, c = task % chunks;
+            T* acc = part_ptr + task * L.size;
+            for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
+              const int64_t row = b * M + m;
+              load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
+              if (r.n_valid == 0) continue;
+              forward_row(SS, r, p, b, false);
+              // mean = sum z2 / n and m2 = sum (z2 - mean)^2 over the valid entries; sum (z2 - mean) = 0.
+              const T* gm = gm_ptr + row * S;
+              const T* gs = gs_ptr + row * S;
+              const T* mu = mean_ptr + row * S;
+              std::fill(r.gw.begin(), r.gw.end(), T(0));
+              for (int64_t k = 0; k < K; ++k) {
+                for (int64_t s = 0; s < S; ++s) {
+                  r.gz[k * S + s] =
+                      r.valid[k] ? gm[s] / T(r.n_valid) + T(2) * gs[s] * (r.z2[k * S + s] - mu[s]) : T(0);
+                }
               }
+              backward_layers_1_2(SS, r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
             }
-            backward_layers_1_2(r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
           }
-        }
+        });
       });
     });
   }
@@ -312,6 +385,7 @@ at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const
   constexpr const char* op = "fkaconv_aggregate";
   check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  check_cpu_kernel_size(op, fc1.size(0));
   const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
   const int64_t N = x.size(1), Cin = x.size(2);
   check_fkaconv_idx_values_cpu(op, idx, N);
@@ -320,33 +394,36 @@ at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const
   const at::Tensor xc = x.contiguous(), uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
   const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
   const at::Tensor n2 = norm2.contiguous(), f3 = fc3.contiguous();
+  const TransposedWeights tw(f1, f2, &f3);
   AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_cpu", [&] {
     using T = scalar_t;
-    const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3);
+    const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3, tw);
     const T* x_ptr = xc.data_ptr<T>();
     const T* u_ptr = uc.data_ptr<T>();
     const T* w_ptr = wc.data_ptr<T>();
     const int64_t* i_ptr = ic.data_ptr<int64_t>();
     T* o_ptr = out.data_ptr<T>();
-    at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
-      Row<T> r(K, S);
-      for (int64_t row = begin; row < end; ++row) {
-        const int64_t b = row / M;
-        const int64_t* ids = i_ptr + row * K;
-        load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
-        if (r.n_valid == 0) continue;
-        forward_row(r, p, b, true);
-        T* f = o_ptr + row * S * Cin;
-        for (int64_t k = 0; k < K; ++k) {
-          if (!r.valid[k]) continue;
-          const T* xr = x_ptr + (b * N + ids[k]) * Cin;
-          for (int64_t s = 0; s < S; ++s) {
-            const T a = r.a[k * S + s];
-            T* fs = f + s * Cin;
-            for (int64_t c = 0; c < Cin; ++c) fs[c] += a * xr[c];
+    dispatch_kernel_size(S, [&](auto SS) {
+      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
+        Row<T> r(K, S);
+        for (int64_t row = begin; row < end; ++row) {
+          const int64_t b = row / M;
+          const int64_t* ids = i_ptr + row * K;
+          load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
+          if (r.n_valid == 0) continue;
+          forward_row(SS, r, p, b, true);
+          T* f = o_ptr + row * S * Cin;
+          for (int64_t k = 0; k < K; ++k) {
+            if (!r.valid[k]) continue;
+            const T* xr = x_ptr + (b * N + ids[k]) * Cin;
+            for (int64_t s = 0; s < S; ++s) {
+              const T a = r.a[k * S + s];
+              T* fs = f + s * Cin;
+              for (int64_t c = 0; c < Cin; ++c) fs[c] += a * xr[c];
+            }
           }
         }
-      }
+      });
     });
   });
   return out;
@@ -360,6 +437,7 @@ fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, co
   constexpr const char* op = "_fkaconv_aggregate_backward";
   check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());
+  check_cpu_kernel_size(op, fc1.size(0));
   const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
   const int64_t N = x.size(1), Cin = x.size(2);
   check_fkaconv_like(op, "grad_F", grad_F, {B, M, S, Cin}, u);
@@ -374,12 +452,13 @@ fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, co
     const at::Tensor xc = x.contiguous(), uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
     const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
     const at::Tensor n2 = norm2.contiguous(), f3 = fc3.contiguous(), gF = grad_F.contiguous();
+    const TransposedWeights tw(f1, f2, &f3);
     // The alignment weights A of every entry, for the grad_x pass (S values per entry; the gathered
     // features and the other intermediates are never stored).
     at::Tensor align = at::empty({B, M, K, S}, u.options());
     AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_backward_cpu", [&] {
       using T = scalar_t;
-      const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3);
+      const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3, tw);
       const T* x_ptr = xc.data_ptr<T>();
       const T* u_ptr = uc.data_ptr<T>();
       const T* w_ptr = wc.data_ptr<T>();
@@ -390,48 +469,46 @@ fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, co
       T* gu_ptr = grad_u.data_ptr<T>();
       T* gw_ptr = grad_w.data_ptr<T>();
       T* part_ptr = partial.data_ptr<T>();
-      at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
-        Row<T> r(K, S);
-        for (int64_t task = begin; task < end; ++task) {
-          const int64_t b = task / chunks, c = task % chunks;
-          T* acc = part_ptr + task * L.size;
-          const T* n2b = p.norm2 + b * 3 * S;
-          for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
-            const int64_t row = b * M + m;
-            const int64_t* ids = i_ptr + row * K;
-            load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
-            if (r.n_valid == 0) continue;
-            forward_row(r, p, b, true);
-            std::copy(r.a.begin(), r.a.end(), a_ptr + row * K * S);
-            // grad A = grad_F . x_gathered^T, then through A = relu(z3) * w.
-            const T* gf = gF_ptr + row * S * Cin;
-            std::fill(r.gw.begin(), r.gw.end(), T(0));
-            for (int64_t k = 0; k < K; ++k) {
-              const T* xr = r.valid[k] ? x_ptr + (b * N + ids[k]) * Cin : nullptr;
-              for (int64_t s = 0; s < S; ++s) {
-                T ga = T(0);
-                if (xr != nullptr) {
-                  const T* gfs = gf + s * Cin;
-                  for (int64_t ci = 0; ci < Cin; ++ci) ga += gfs[ci] * xr[ci];
+      dispatch_kernel_size(S, [&](auto SS) {
+        at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
+          Row<T> r(K, S);
+          for (int64_t task = begin; task < end; ++task) {
+            const int64_t b = task / chunks, c = task % chunks;
+            T* acc = part_ptr + task * L.size;
+            const T* n2b = p.norm2 + b * 3 * S;
+            for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
+              const int64_t row = b * M + m;
+              const int64_t* ids = i_ptr + row * K;
+              load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
+              if (r.n_valid == 0) continue;
+              forward_row(SS, r, p, b, true);
+              std::copy(r.a.begin(), r.a.end(), a_ptr + row * K * S);
+              // grad A = grad_F . x_gathered^T, then through A = relu(z3) * w.
+              const T* gf = gF_ptr + row * S * Cin;
+              std::fill(r.gw.begin(), r.gw.end(), T(0));
+              for (int64_t k = 0; k < K; ++k) {
+                const T* xr = r.valid[k] ? x_ptr + (b * N + ids[k]) * Cin : nullptr;
+                for (int64_t s = 0; s < S; ++s) {
+                  const T ga = xr != nullptr ? dot(gf + s * Cin, xr, Cin) : T(0);
+                  const T z = r.z3[k * S + s];
+                  r.gw[k] += ga * fka_relu(z);
+                  r.gz3[k * S + s] = z > T(0) ? ga * r.w[k] : T(0);
                 }
-                const T z = r.z3[k * S + s];
-                r.gw[k] += ga * fka_relu(z);
-                r.gz3[k * S + s] = z > T(0) ? ga * r.w[k] : T(0);
               }
+              // Layer 3 (pooled on layer 2).
+              acc_pooled_layer(SS, r, r.gz3, r.h2, r.g2, acc + L.fc3);
+              std::fill(r.gh.begin(), r.gh.end(), T(0));
+              for (int64_t k = 0; k < K; ++k) {
+                fka_linear_t_acc(SS, SS, p.fc3, int(2 * S), 0, &r.gz3[k * S], &r.gh[k * S]);
+              }
+              std::fill(r.gg.begin(), r.gg.end(), T(0));
+              fka_linear_t_acc(SS, SS, p.fc3, int(2 * S), int(S), r.G.data(), r.gg.data());
+              route_pool(SS, r, r.h2, r.am2);
+              norm_backward(SS, r, n2b, r.z2, acc + L.norm2);
+              backward_layers_1_2(SS, r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
             }
-            // Layer 3 (pooled on layer 2).
-            acc_pooled_layer(r, r.gz3, r.h2, r.g2, acc + L.fc3);
-            std::fill(r.gh.begin(), r.gh.end(), T(0));
-            for (int64_t k = 0; k < K; ++k) {
-              fka_linear_t_acc(int(S), int(S), p.fc3, int(2 * S), 0, &r.gz3[k * S], &r.gh[k * S]);
-            }
-            std::fill(r.gg.begin(), r.gg.end(), T(0));
-            fka_linear_t_acc(int(S), int(S), p.fc3, int(2 * S), int(S), r.G.data(), r.gg.data());
-            route_pool(r, r.h2, r.am2);
-            norm_backward(r, n2b, r.z2, acc + L.norm2);
-            backward_layers_1_2(r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
           }
-        }
+        });
       });
       // grad_x[b, n, c] = sum over the entries (m, k) with idx = n of sum_s A[b, m, k, s] grad_F[b, m, s, c].
       const int64_t cblocks = (Cin + kChannelBlock - 1) / kChannelBlock;

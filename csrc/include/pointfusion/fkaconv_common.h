@@ -22,18 +22,35 @@
 
 #include "pointfusion/common.h"
 
-#if defined(__CUDACC__)
+// Full unrolling of the per-entry loops keeps the accumulators of a compile-time S in registers.
+#if defined(__CUDACC__) || defined(__clang__)
 #define PF_UNROLL _Pragma("unroll")
+#elif defined(__GNUC__)
+#define PF_UNROLL _Pragma("GCC unroll 16")
 #else
 #define PF_UNROLL
 #endif
 
 namespace pointfusion {
 
-// A compile-time int that converts to int (the kernel size S on the GPU).
+// A compile-time int that converts to int (the kernel size S on the GPU, and S = 16 on the CPU).
 template <int V>
 struct FixedInt {
   PF_HOST_DEVICE constexpr operator int() const { return V; }
+};
+
+// Largest kernel size S of the runtime-S (CPU) path; the glue checks it.
+constexpr int kFkaMaxS = 64;
+
+// Capacity of the per-entry local arrays: S itself when it is a compile-time constant (they then live in
+// registers), kFkaMaxS otherwise.
+template <typename SI>
+struct FkaCap {
+  static constexpr int value = kFkaMaxS;
+};
+template <int V>
+struct FkaCap<FixedInt<V>> {
+  static constexpr int value = V;
 };
 
 template <typename T>
@@ -43,47 +60,70 @@ PF_HOST_DEVICE inline T fka_relu(T v) {
 
 // Pre-activation of a normalised layer: (z - mean) * scale + shift, norm = [3, S] rows (mean, scale, shift).
 template <typename T, typename SI>
-PF_HOST_DEVICE inline T fka_norm_pre(SI S, const T* norm, int s, T z) {
-  return (z - norm[s]) * norm[int(S) + s] + norm[2 * int(S) + s];
+PF_HOST_DEVICE inline T fka_norm_pre(SI S_, const T* norm, int s, T z) {
+  const int S = S_;  // a plain int: GCC honours the unroll pragmas
+  return (z - norm[s]) * norm[S + s] + norm[2 * S + s];
 }
 
+// Forward layers take their weights transposed, input-major (fc1t [3, S], fc2t and fc3t [2S, S]): the inner
+// loops then run over s with unit stride (vectorised on the CPU), and every z[s] is still summed in input order.
+
 // Layer 1 of one entry: z1 = fc1 u, h1 = relu(norm1(z1)).
-//   fc1 [S, 3], norm1 [3, S], u [3]; out z1 [S] (may be nullptr), h1 [S]
+//   fc1t [3, S], norm1 [3, S], u [3]; out z1 [S] (may be nullptr), h1 [S]
 template <typename T, typename SI>
-PF_HOST_DEVICE inline void fka_layer1(SI S, const T* fc1, const T* norm1, const T* u, T* z1, T* h1) {
+PF_HOST_DEVICE inline void fka_layer1(SI S_, const T* fc1t, const T* norm1, const T* u, T* z1, T* h1) {
+  const int S = S_;  // a plain int: GCC honours the unroll pragmas
   PF_UNROLL
   for (int s = 0; s < S; ++s) {
-    const T z = fc1[3 * s] * u[0] + fc1[3 * s + 1] * u[1] + fc1[3 * s + 2] * u[2];
+    const T z = fc1t[s] * u[0] + fc1t[S + s] * u[1] + fc1t[2 * S + s] * u[2];
     if (z1 != nullptr) z1[s] = z;
     h1[s] = fka_relu(fka_norm_pre(S, norm1, s, z));
   }
 }
 
-// Pool constant of a row: c = fc[:, S:] g.   fc [S, 2S], g [S]; out c [S]
+// Pool constant of a row: c = fc[:, S:] g.   fct [2S, S] (transposed), g [S]; out c [S]
 template <typename T, typename SI>
-PF_HOST_DEVICE inline void fka_pool_const(SI S, const T* fc, const T* g, T* c) {
+PF_HOST_DEVICE inline void fka_pool_const(SI S_, const T* fct, const T* g, T* c) {
+  const int S = S_;  // a plain int: GCC honours the unroll pragmas
+  T acc[FkaCap<SI>::value];
   PF_UNROLL
-  for (int s = 0; s < S; ++s) {
-    T acc = T(0);
+  for (int s = 0; s < S; ++s) acc[s] = T(0);
+  PF_UNROLL
+  for (int j = 0; j < S; ++j) {
+    const T gj = g[j];
+    const T* col = fct + (S + j) * S;
     PF_UNROLL
-    for (int j = 0; j < S; ++j) acc += fc[s * 2 * int(S) + int(S) + j] * g[j];
-    c[s] = acc;
+    for (int s = 0; s < S; ++s) acc[s] += col[s] * gj;
   }
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) c[s] = acc[s];
 }
 
-// Layers 2 and 3 of one entry: z = fc[:, :S] h + c; then out = relu(norm(z)) when norm != nullptr (layer 2),
+// Layers 2 and 3 of one entry: z = c + fc[:, :S] h; then out = relu(norm(z)) when norm != nullptr (layer 2),
 // else out = relu(z) * w (layer 3, the alignment weights A).
-//   fc [S, 2S], c [S] pool constant, h [S]; out z [S], out [S] (either may be nullptr)
+//   fct [2S, S] (transposed), c [S] pool constant, h [S]; out z [S], out [S] (either may be nullptr)
 template <typename T, typename SI>
-PF_HOST_DEVICE inline void fka_layer_pool(SI S, const T* fc, const T* c, const T* norm, T w, const T* h, T* z,
+PF_HOST_DEVICE inline void fka_layer_pool(SI S_, const T* fct, const T* c, const T* norm, T w, const T* h, T* z,
                                           T* out) {
+  const int S = S_;  // a plain int: GCC honours the unroll pragmas
+  T acc[FkaCap<SI>::value];
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) acc[s] = c[s];
+  PF_UNROLL
+  for (int j = 0; j < S; ++j) {
+    const T hj = h[j];
+    const T* col = fct + j * S;
+    PF_UNROLL
+    for (int s = 0; s < S; ++s) acc[s] += col[s] * hj;
+  }
+  if (z != nullptr) {
+    PF_UNROLL
+    for (int s = 0; s < S; ++s) z[s] = acc[s];
+  }
+  if (out == nullptr) return;
   PF_UNROLL
   for (int s = 0; s < S; ++s) {
-    T acc = c[s];
-    PF_UNROLL
-    for (int j = 0; j < S; ++j) acc += fc[s * 2 * int(S) + j] * h[j];
-    if (z != nullptr) z[s] = acc;
-    if (out != nullptr) out[s] = norm != nullptr ? fka_relu(fka_norm_pre(S, norm, s, acc)) : fka_relu(acc) * w;
+    out[s] = norm != nullptr ? fka_relu(fka_norm_pre(S, norm, s, acc[s])) : fka_relu(acc[s]) * w;
   }
 }
 
@@ -95,22 +135,29 @@ PF_HOST_DEVICE inline bool fka_max_better(T v, int64_t k, T v_best, int64_t k_be
 }
 
 // gin[j] += sum_s fc[s * ld + col0 + j] * g[s] for j < ncols: the input gradient of a 1x1 layer (or half of
-// one).   fc [S, ld], g [S]; in/out gin [ncols]
+// one), with fc in its own [S, ld] layout (unit stride over j).   fc [S, ld], g [S]; in/out gin [ncols]
 template <typename T, typename SI, typename NI>
-PF_HOST_DEVICE inline void fka_linear_t_acc(SI S, NI ncols, const T* fc, int ld, int col0, const T* g, T* gin) {
+PF_HOST_DEVICE inline void fka_linear_t_acc(SI S_, NI ncols_, const T* fc, int ld, int col0, const T* g, T* gin) {
+  const int S = S_, n = ncols_;  // plain ints: GCC honours the unroll pragmas
+  T acc[FkaCap<SI>::value];  // ncols <= S
   PF_UNROLL
-  for (int j = 0; j < ncols; ++j) {
-    T acc = T(0);
+  for (int j = 0; j < n; ++j) acc[j] = gin[j];
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) {
+    const T gs = g[s];
+    const T* row = fc + s * ld + col0;
     PF_UNROLL
-    for (int s = 0; s < S; ++s) acc += fc[s * ld + col0 + j] * g[s];
-    gin[j] += acc;
+    for (int j = 0; j < n; ++j) acc[j] += row[j] * gs;
   }
+  PF_UNROLL
+  for (int j = 0; j < n; ++j) gin[j] = acc[j];
 }
 
 // Gradient through relu(norm(z)): gp = gh where the pre-activation is > 0 (torch's relu rule), else 0.
 //   norm [3, S], z [S], gh [S]; out gp [S] (may alias gh)
 template <typename T, typename SI>
-PF_HOST_DEVICE inline void fka_norm_relu_backward(SI S, const T* norm, const T* z, const T* gh, T* gp) {
+PF_HOST_DEVICE inline void fka_norm_relu_backward(SI S_, const T* norm, const T* z, const T* gh, T* gp) {
+  const int S = S_;  // a plain int: GCC honours the unroll pragmas
   PF_UNROLL
   for (int s = 0; s < S; ++s) gp[s] = fka_norm_pre(S, norm, s, z[s]) > T(0) ? gh[s] : T(0);
 }
