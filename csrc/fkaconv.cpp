@@ -1,6 +1,9 @@
 // Backend-independent part of the fkaconv ops: the input checks shared by the CPU and CUDA kernels. The fake
 // kernels in pointfusion/ops/fkaconv.py mirror them message for message, in the same order.
+#include <ATen/ATen.h>
+
 #include "pointfusion/checks.h"
+#include "pointfusion/fkaconv_common.h"
 #include "pointfusion/ops.h"
 
 namespace pointfusion {
@@ -72,6 +75,17 @@ void check_fkaconv_idx_values_cpu(const char* op, const at::Tensor& idx, int64_t
   } else {
     PF_CHECK_VALUE(lo >= -1, op, "idx must be >= -1, got values in [", lo, ", ", hi, "]");
   }
+}
+
+std::vector<at::Tensor> fkaconv_reduce_partials(const at::Tensor& partial, int64_t B, int64_t S) {
+  const FkaParamLayout L = fka_param_layout(S);
+  const at::Tensor per_sample = partial.sum(1);  // [B, P]
+  const at::Tensor all = per_sample.sum(0);      // [P]
+  return {all.narrow(0, L.fc1, 3 * S).view({S, 3}).clone(),
+          per_sample.narrow(1, L.norm1, 3 * S).reshape({B, 3, S}).clone(),
+          all.narrow(0, L.fc2, 2 * S * S).view({S, 2 * S}).clone(),
+          per_sample.narrow(1, L.norm2, 3 * S).reshape({B, 3, S}).clone(),
+          all.narrow(0, L.fc3, 2 * S * S).view({S, 2 * S}).clone()};
 }
 
 }  // namespace pointfusion

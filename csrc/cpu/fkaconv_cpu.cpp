@@ -246,18 +246,6 @@ void check_cpu_kernel_size(const char* op, int64_t S) {
   PF_CHECK(S <= kFkaMaxS, op, "the CPU kernels support S <= ", kFkaMaxS, " kernel elements, got S = ", S);
 }
 
-// Sums the [B, chunks, P] partials into the parameter gradients (fc1, norm1, fc2, norm2, fc3).
-std::vector<at::Tensor> reduce_partials(const at::Tensor& partial, int64_t B, int64_t S) {
-  const FkaParamLayout L = fka_param_layout(S);
-  const at::Tensor per_sample = partial.sum(1);  // [B, P]
-  const at::Tensor all = per_sample.sum(0);      // [P]
-  return {all.narrow(0, L.fc1, 3 * S).view({S, 3}).clone(),
-          per_sample.narrow(1, L.norm1, 3 * S).reshape({B, 3, S}).clone(),
-          all.narrow(0, L.fc2, 2 * S * S).view({S, 2 * S}).clone(),
-          per_sample.narrow(1, L.norm2, 3 * S).reshape({B, 3, S}).clone(),
-          all.narrow(0, L.fc3, 2 * S * S).view({S, 2 * S}).clone()};
-}
-
 }  // namespace
 
 std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w,
@@ -375,7 +363,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
       });
     });
   }
-  std::vector<at::Tensor> g = reduce_partials(partial, B, S);
+  std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);
   return {grad_u, grad_w, g[0], g[1], g[2]};
 }
 
@@ -535,7 +523,7 @@ fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, co
       });
     });
   }
-  std::vector<at::Tensor> g = reduce_partials(partial, B, S);
+  std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);
   return {grad_x, grad_u, grad_w, g[0], g[1], g[2], g[3], g[4]};
 }
 

@@ -300,6 +300,11 @@ def _check_inputs(op, x, u, w, idx, fc1, norm1, fc2, norm2, fc3) -> None:
     for name, t in (("fc1", fc1), ("norm1", norm1), ("fc2", fc2), ("norm2", norm2), ("fc3", fc3)):
         if t is not None:
             _check_same(op, name, t, u)
+    if u.device.type == "cpu":
+        _c(op, S <= 64, f"the CPU kernels support S <= 64 kernel elements, got S = {S}")
+    elif u.device.type == "cuda":
+        _c(op, S == 16, f"the CUDA kernels support S = 16 kernel elements, got S = {S}")
+        _c(op, B <= 65535, f"the CUDA kernels support B <= 65535, got B = {B}")
 
 
 def _check_like(op: str, name: str, t: Tensor, sizes: tuple, u: Tensor) -> None:
