@@ -54,3 +54,59 @@ def sample_inputs_knn(device="cpu", dtype=torch.float32, requires_grad=False):
             p = q if same else torch.nan_to_num(p, nan=0.5, posinf=2.0, neginf=-2.0).detach().requires_grad_()
         out.append((q, p, ql, pl, k))
     return out
+
+
+def sample_inputs_fkaconv(device="cpu", dtype=torch.float64, Cin=4, seed=0):
+    """(name, x [B, Cin, N], pos [B, 3, N], support [B, 3, M], idx [B, M, K], lengths, support_lengths) cases for
+    pointfusion.ops.fkaconv / nn.FKAConv (channel-first): a dense batch (LightConvPoint's setting), a ragged batch
+    with garbage padding, a cloud smaller than K (1 <= valid neighbours < K) and an empty cloud, and explicit
+    neighbourhoods with missing entries, rows without any valid neighbour, a non-finite point inside the lengths
+    and a non-finite support point."""
+    from pointfusion.ops import knn
+
+    g = torch.Generator().manual_seed(seed)
+    cases = []
+
+    def knn_idx(pos, support, k, lengths=None, support_lengths=None):
+        return knn(support.transpose(1, 2).contiguous(), pos.transpose(1, 2).contiguous(), k,
+                   queries_lengths=support_lengths, points_lengths=lengths).idx
+
+    # dense: support points drawn from the points, exact kNN with self
+    B, N, M, K = 2, 40, 12, 8
+    pos = torch.rand(B, 3, N, generator=g, dtype=torch.float64).to(dtype)
+    sid = torch.stack([torch.randperm(N, generator=g)[:M] for _ in range(B)])
+    support = torch.gather(pos, 2, sid[:, None].expand(B, 3, M)).clone()
+    cases.append(("dense", pos, support, knn_idx(pos, support, K), None, None))
+
+    # ragged: garbage in the padding, a cloud of 5 < K points, an empty cloud; support = the first points
+    B, N, M, K = 3, 30, 10, 8
+    pts, _ = ragged_clouds(B, N, dtype=dtype, generator=g)
+    lengths = torch.tensor([30, 5, 0])
+    pad = torch.arange(N)[None] >= lengths[:, None]
+    pts = torch.where(pad[..., None], pts, torch.rand(B, N, 3, generator=g, dtype=torch.float64).to(dtype))
+    pos = pts.transpose(1, 2).contiguous()
+    support = pos[:, :, :M].clone()
+    support_lengths = lengths.clamp(max=M)
+    cases.append(("ragged", pos, support, knn_idx(pos, support, K, lengths, support_lengths), lengths,
+                  support_lengths))
+
+    # explicit neighbourhoods: missing entries, rows with 1 or 0 valid entries, non-finite point and support point
+    B, N, M, K = 2, 25, 9, 6
+    pos = torch.rand(B, 3, N, generator=g, dtype=torch.float64).to(dtype)
+    support = torch.rand(B, 3, M, generator=g, dtype=torch.float64).to(dtype)
+    idx = torch.randint(0, N, (B, M, K), generator=g)
+    idx[torch.rand(B, M, K, generator=g) < 0.3] = -1
+    idx[0, 0] = -1          # no valid neighbour
+    idx[0, 1, 1:] = -1      # one valid neighbour
+    idx[1, 2, :] = 7        # duplicated neighbour (ties in the max-pools)
+    pos[0, 1, 3] = float("nan")  # invalid point inside the lengths
+    support[1, 0, 4] = float("inf")  # invalid support point
+    cases.append(("missing", pos, support, idx, torch.tensor([25, 20]), None))
+
+    out = []
+    for name, pos, support, idx, lengths, support_lengths in cases:
+        x = torch.randn(pos.shape[0], Cin, pos.shape[2], generator=g, dtype=torch.float64).to(dtype)
+        out.append((name, x.to(device), pos.to(device), support.to(device), idx.to(device),
+                    None if lengths is None else lengths.to(device),
+                    None if support_lengths is None else support_lengths.to(device)))
+    return out
