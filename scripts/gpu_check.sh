@@ -25,6 +25,7 @@ step "build (TORCH_CUDA_ARCH_LIST=$TORCH_CUDA_ARCH_LIST)"
 cat "$OUT/info.json"
 
 step "CUDA tests"
+export CUBLAS_WORKSPACE_CONFIG=${CUBLAS_WORKSPACE_CONFIG:-:4096:8}  # deterministic-algorithm tests (fkaconv GEMM)
 "$PY" -m pytest -q -m cuda tests -p no:cacheprovider --durations=15 > "$OUT/tests.log" 2>&1 || status=1
 tail -5 "$OUT/tests.log"
 step "whole suite on the GPU machine (CPU tests too)"

@@ -27,6 +27,55 @@ def knn_cases():
         yield f"knn B{B} M{M} N{N} D{D} k{k}", (q, p, k, ql, pl)
 
 
+def fkaconv_cases():
+    """(name, check) pairs over every fkaconv kernel path: K below/at/above the warp size (several entries per
+    lane, fewer warps per block), Cin below and not a multiple of 32, rows without a valid neighbour, an index
+    past N with validation off (must stay in bounds), float64; forward, backward and grad_x, compared with the CPU."""
+    from pointfusion import reference
+    from pointfusion.ops import fkaconv
+
+    g = torch.Generator().manual_seed(0)
+    for B, N, M, K, Cin, dtype in [(2, 40, 33, 16, 5, torch.float32), (1, 90, 70, 32, 40, torch.float32),
+                                   (2, 60, 17, 70, 33, torch.float32), (1, 30, 9, 7, 64, torch.float64),
+                                   (3, 20, 40, 1, 1, torch.float32)]:
+        def check(B=B, N=N, M=M, K=K, Cin=Cin, dtype=dtype):
+            x = torch.randn(B, Cin, N, generator=g, dtype=dtype)
+            pos = torch.rand(B, 3, N, generator=g, dtype=dtype)
+            support = torch.rand(B, 3, M, generator=g, dtype=dtype)
+            idx = torch.randint(-1, N, (B, M, K), generator=g)
+            idx[0, 0] = -1
+            lengths = torch.randint(1, N + 1, (B,), generator=g)
+            torch.manual_seed(0)
+            layer = reference.LCPFKAConv(Cin, 4, 16, bias=True).to(dtype)
+            outs = []
+            for dev in ("cpu", "cuda"):
+                module = layer.to(dev)
+                leaves = [t.to(dev).requires_grad_() for t in (x, pos, support)]
+                out, _ = fkaconv(*leaves, idx.to(dev), reference.lcp_weights(module), lengths=lengths.to(dev),
+                                 training=True)
+                grads = torch.autograd.grad(out.square().sum(), leaves + list(module.parameters())[:1])
+                outs.append([t.detach().cpu() for t in (out, *grads)])
+            tol = 1e-9 if dtype == torch.float64 else 1e-3
+            ok = all(torch.allclose(a, b, rtol=tol, atol=tol) for a, b in zip(*outs))
+            bad = idx.clone()
+            bad[-1, -1, -1] = N + 5  # out of range: treated as missing, never read
+            with pointfusion.validation(False):
+                out, _ = fkaconv(x.cuda(), pos.cuda(), support.cuda(), bad.cuda(), reference.lcp_weights(module))
+            # the raw ops with the bad index: the kernels must not read past x
+            c = dict(device="cuda", dtype=dtype)
+            u, w = torch.randn(B, M, K, 3, **c), torch.rand(B, M, K, **c)
+            fc1, fc2, fc3 = torch.randn(16, 3, **c), torch.randn(16, 32, **c), torch.randn(16, 32, **c)
+            norm = torch.stack([torch.zeros(B, 16, **c), torch.ones(B, 16, **c), torch.zeros(B, 16, **c)], 1)
+            xr = torch.randn(B, N, Cin, **c)
+            args = (xr, u, w, bad.cuda(), fc1, norm, fc2, norm, fc3)
+            feat = torch.ops.pointfusion.fkaconv_aggregate(*args)
+            grads = torch.ops.pointfusion._fkaconv_aggregate_backward(torch.ones_like(feat), *args)
+            torch.cuda.synchronize()
+            return ok and bool(torch.isfinite(out).all()) and all(bool(torch.isfinite(t).all()) for t in grads)
+
+        yield f"fkaconv B{B} N{N} M{M} K{K} Cin{Cin} {str(dtype)[6:]}", check
+
+
 def main() -> int:
     failures = 0
     for name, (q, p, k, ql, pl) in knn_cases():
@@ -40,6 +89,10 @@ def main() -> int:
     knn(qq, qq, 16).dist.sum().backward()
     torch.cuda.synchronize()
     print(f"ok   knn backward, info: {pointfusion.info()['backends']}")
+    for name, check in fkaconv_cases():
+        ok = check()
+        print(f"{'ok  ' if ok else 'FAIL'} {name}")
+        failures += not ok
     return 1 if failures else 0
 
 

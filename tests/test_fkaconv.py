@@ -555,14 +555,21 @@ def test_fkaconv_ops_cuda_match_cpu(K, Cin, M):
 
 @CUDA_SKIP
 @pytest.mark.cuda
-def test_fkaconv_cuda_deterministic():
+def test_fkaconv_cuda_deterministic(monkeypatch):
+    # the kernels use no atomics; with deterministic algorithms on, the ATen ops around them (gather backward,
+    # the cuBLAS GEMM) take their deterministic paths too
+    monkeypatch.setenv("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     conv = FKAConv(32, 32).cuda().train()
     x = torch.randn(4, 32, 700, device="cuda", requires_grad=True)
     pos = torch.rand(4, 3, 700, device="cuda", requires_grad=True)
     runs = []
-    for _ in range(2):
-        out = conv(x, pos)
-        runs.append([out] + list(torch.autograd.grad(out.square().sum(), [x, pos] + trainable(conv))))
+    torch.use_deterministic_algorithms(True)
+    try:
+        for _ in range(2):
+            out = conv(x, pos)
+            runs.append([out] + list(torch.autograd.grad(out.square().sum(), [x, pos] + trainable(conv))))
+    finally:
+        torch.use_deterministic_algorithms(False)
     for a, b in zip(*runs):
         assert torch.equal(a, b)
 

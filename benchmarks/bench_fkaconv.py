@@ -1,0 +1,131 @@
+"""FKAConv benchmark: pointfusion.nn.FKAConv (fused kernels) vs the pure-PyTorch masked reference
+(pointfusion.reference.fkaconv) and LightConvPoint's own formulation (gather + LCPFKAConv), forward (eval) and
+forward+backward (training, radius update included), in one process. Neighbourhoods are precomputed (the kNN is
+benchmarked in bench_knn.py). Prints a table and writes benchmarks/results/fkaconv_<dev>.json.
+
+    python benchmarks/bench_fkaconv.py --device cuda [--quick] [--out DIR] [--threads T]
+
+Floor per row (fkaconv_spec §1.8): max(bytes / bandwidth, FLOPs / FP32 peak, launch), with the forward FLOPs
+B M [K (8 S^2 + 2 D S + 18 S + 15) + 2 S Cin (K + Cout)], forward+backward counted as 3x the forward, and the
+bytes of the inputs read and the output written once (x, pos, idx, out; twice that with the backward).
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+
+import torch
+
+from common import Row, fits, floor_ms, median_ms, peak_mem_mb, print_table, write_json
+
+import pointfusion
+from pointfusion import reference
+from pointfusion.nn import FKAConv
+
+S, D = 16, 3
+# (name, B, N, M, K, Cin, Cout)
+CASES = [
+    ("B32 N=M=512 K16 64->64", 32, 512, 512, 16, 64, 64),
+    ("B32 N=M=2048 K16 32->64", 32, 2048, 2048, 16, 32, 64),
+    ("B32 M128/N512 K16 256->256", 32, 512, 128, 16, 256, 256),
+    ("B1 N=M=20000 K16 64->64", 1, 20000, 20000, 16, 64, 64),
+    # FKAConv's ModelNet encoder (spec §1.6), batch 16: the input layer and the first ResnetBlock convolutions
+    ("model cv0 B16 N=M=2048 1->64", 16, 2048, 2048, 16, 1, 64),
+    ("model blk B16 M512/N2048 32->32", 16, 2048, 512, 16, 32, 32),
+    ("model blk B16 M128/N512 64->64", 16, 512, 128, 16, 64, 64),
+    # Point-Fusion's sparse guidance: a few hundred SfM points per image
+    ("sparse B8 N=M=500 K16 32->32", 8, 500, 500, 16, 32, 32),
+]
+QUICK = {"B32 N=M=512 K16 64->64", "sparse B8 N=M=500 K16 32->32"}
+
+
+def fwd_flops(B, M, K, Cin, Cout):
+    return B * M * (K * (8 * S * S + 2 * D * S + 18 * S + 15) + 2 * S * Cin * (K + Cout))
+
+
+def make_inputs(B, N, M, K, Cin, device):
+    g = torch.Generator().manual_seed(0)
+    pos = torch.rand(B, 3, N, generator=g)
+    x = torch.randn(B, Cin, N, generator=g)
+    support = pos[:, :, :M].contiguous()  # support points are input points, as in LightConvPoint
+    pos, x, support = pos.to(device), x.to(device), support.to(device)
+    idx = pointfusion.ops.knn(support.transpose(1, 2), pos.transpose(1, 2), K).idx
+    return x, pos, support, idx
+
+
+def run(device: str, quick: bool, out_dir):
+    rows: list[Row] = []
+    for name, B, N, M, K, Cin, Cout in CASES:
+        if quick and name not in QUICK:
+            continue
+        x, pos, support, idx = make_inputs(B, N, M, K, Cin, device)
+        torch.manual_seed(0)
+        ours = FKAConv(Cin, Cout, S, neighbors=K).to(device)
+        lcp = reference.LCPFKAConv(Cin, Cout, S).to(device)
+        lcp.load_state_dict(ours.state_dict())
+        # the reference keeps ~15 S + Cin + 3 D + 3 values per neighbour for its backward (spec §1.8)
+        ref_bytes = 4.0 * B * M * K * (15 * S + 2 * Cin + 3 * D + 3) + 4.0 * B * M * Cin * S
+        for backward in (False, True):
+            shape = dict(B=B, N=N, M=M, K=K, S=S, Cin=Cin, Cout=Cout, backward=backward)
+            flops = fwd_flops(B, M, K, Cin, Cout) * (3 if backward else 1)
+            bytes_moved = (4.0 * B * N * (Cin + 3) + 8.0 * B * M * K + 4.0 * B * M * Cout) * (2 if backward else 1)
+            case = f"{name} {'fwd+bwd' if backward else 'fwd'}"
+
+            def step(forward):
+                def fn():
+                    if not backward:
+                        with torch.no_grad():
+                            return forward(x)
+                    xx = x.detach().requires_grad_()
+                    forward(xx).square().mean().backward()
+                    return xx.grad
+                return fn
+
+            mods = {"pointfusion": copy.deepcopy(ours), "lightconvpoint": copy.deepcopy(lcp),
+                    "reference": copy.deepcopy(lcp)}
+            for m in mods.values():
+                m.train(backward)
+            methods = [
+                ("pointfusion", step(lambda xx: mods["pointfusion"](xx, pos, support, idx)), 0.0),
+                ("reference", step(lambda xx: reference.fkaconv(
+                    xx, pos, support, idx, reference.lcp_weights(mods["reference"]), training=backward)[0]),
+                 ref_bytes * 1.5),
+                ("lightconvpoint", step(lambda xx: mods["lightconvpoint"](
+                    reference.lcp_gather(xx, idx), reference.lcp_gather(pos, idx), support)), ref_bytes),
+            ]
+            for method, fn, scratch in methods:
+                row = Row(case=case, method=method, shape=shape, floor_ms=None)
+                if method == "pointfusion":
+                    row.floor_ms = floor_ms(device, bytes_moved, flops)
+                    row.extra = {"gflop": flops / 1e9}
+                if not fits(device, scratch):
+                    row.note = f"skipped: needs ~{scratch / 2**30:.1f} GiB"
+                else:
+                    try:
+                        row.median_ms = median_ms(fn, device)
+                        row.peak_mem_mb = peak_mem_mb(fn, device)
+                    except RuntimeError as err:  # e.g. out of memory: report it
+                        row.note = f"failed: {str(err).splitlines()[0][:80]}"
+                        if device == "cuda":
+                            torch.cuda.empty_cache()
+                rows.append(row)
+        del x, pos, support, idx
+        if device == "cuda":
+            torch.cuda.empty_cache()
+    title = (f"FKAConv on {device} ({torch.cuda.get_device_name(0) if device == 'cuda' else 'CPU'}, "
+             f"{torch.get_num_threads()} threads, torch {torch.__version__}); 'vs ours' = time / ours")
+    print_table(rows, title)
+    write_json("fkaconv", device, rows, out_dir)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--quick", action="store_true", help="two shapes only")
+    ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
+    ap.add_argument("--threads", type=int, default=None, help="CPU threads (default torch's)")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    _ = pointfusion.info()
+    run(args.device, args.quick, args.out)
