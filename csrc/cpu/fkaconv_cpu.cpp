@@ -97,19 +97,18 @@ void load_row(Row<T>& r, const T* u, const T* w, const int64_t* idx) {
 }
 
 // y[i] += a * x[i]; restrict parameters (kept through inlining) let the compiler vectorise it.
-template <typename T, typename SI>
-inline void axpy(SI n_, T a, const T* __restrict__ x, T* __restrict__ y) {
-  const int n = n_;
-  PF_UNROLL
-  for (int i = 0; i < n; ++i) y[i] += a * x[i];
+template <typename T, typename NI>
+inline void axpy(NI n_, T a, const T* __restrict__ x, T* __restrict__ y) {
+  const int64_t n = n_;
+  for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
 }
 
-// g[s] = max_k h[k, s] * w[k], am[s] its first argmax (entries visited in increasing k, strict >).
+// g[s] = max_k h[k, s] * w[k], am[s] its first argmax (k upwards, strict >: ties keep the lowest k).
 template <typename T, typename SI>
 void max_pool(SI S_, const Row<T>& r, const std::vector<T>& h, std::vector<T>& g, std::vector<int64_t>& am) {
   const int S = S_;
   T best[FkaCap<SI>::value];
-  int64_t best_k[FkaCap<SI>::value];
+  int32_t best_k[FkaCap<SI>::value];
   for (int s = 0; s < S; ++s) {
     best[s] = h[s] * r.w[0];
     best_k[s] = 0;
@@ -117,12 +116,11 @@ void max_pool(SI S_, const Row<T>& r, const std::vector<T>& h, std::vector<T>& g
   for (int64_t k = 1; k < r.K; ++k) {
     const T* hk = &h[k * S];
     const T wk = r.w[k];
-    PF_UNROLL
     for (int s = 0; s < S; ++s) {
       const T v = hk[s] * wk;
-      const bool better = fka_max_better(v, k, best[s], best_k[s]);
+      const bool better = v > best[s];
       best[s] = better ? v : best[s];
-      best_k[s] = better ? k : best_k[s];
+      best_k[s] = better ? int32_t(k) : best_k[s];
     }
   }
   for (int s = 0; s < S; ++s) {
@@ -192,17 +190,16 @@ void norm_backward(SI S_, Row<T>& r, const T* norm, const std::vector<T>& z, T* 
   T g_mean[cap], g_scale[cap], g_shift[cap];
   for (int s = 0; s < S; ++s) g_mean[s] = g_scale[s] = g_shift[s] = T(0);
   for (int64_t k = 0; k < r.K; ++k) {
+    T gp[cap];
+    fka_norm_relu_backward(S_, norm, &z[k * S], &r.gh[k * S], gp);
     const T* zk = &z[k * S];
-    const T* ghk = &r.gh[k * S];
-    T* gzk = &r.gz[k * S];
-    PF_UNROLL
     for (int s = 0; s < S; ++s) {
-      const T gp = fka_norm_pre(S, norm, s, zk[s]) > T(0) ? ghk[s] : T(0);
-      g_mean[s] -= gp * norm[S + s];
-      g_scale[s] += gp * (zk[s] - norm[s]);
-      g_shift[s] += gp;
-      gzk[s] = gp * norm[S + s];
+      g_mean[s] -= gp[s] * norm[S + s];
+      g_scale[s] += gp[s] * (zk[s] - norm[s]);
+      g_shift[s] += gp[s];
     }
+    T* gzk = &r.gz[k * S];
+    for (int s = 0; s < S; ++s) gzk[s] = gp[s] * norm[S + s];
   }
   for (int s = 0; s < S; ++s) {
     acc[s] += g_mean[s];
@@ -246,6 +243,179 @@ void check_cpu_kernel_size(const char* op, int64_t S) {
   PF_CHECK(S <= kFkaMaxS, op, "the CPU kernels support S <= ", kFkaMaxS, " kernel elements, got S = ", S);
 }
 
+// The pointers and sizes of one kernel call (unused pointers are nullptr); shapes as in include/pointfusion/ops.h.
+template <typename T>
+struct Job {
+  Weights<T> p;
+  const T *x, *u, *w, *grad_F, *grad_mean, *grad_m2, *mean;
+  const int64_t* idx;
+  T *out_F, *out_mean, *out_m2, *grad_x, *grad_u, *grad_w, *partial, *align;
+  int64_t B, M, K, N, Cin, S, chunks;
+};
+
+// The workers run one parallel task each. They are flattened (every helper inlined) and compiled for AVX-512,
+// AVX2 + FMA and the baseline ISA, picked at load time (GCC function multiversioning): one build runs
+// everywhere, at the width of the machine.
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12 && defined(__x86_64__) && defined(__linux__)
+#define PF_CPU_CLONES __attribute__((flatten, target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define PF_CPU_CLONES
+#endif
+
+// Stats forward of rows [begin, end): per row the mean and m2 of z2 over its valid entries.
+template <typename T, typename SI>
+PF_CPU_CLONES void stats_rows(const Job<T>& j, SI S, int64_t begin, int64_t end) {
+  const int64_t K = j.K;
+  Row<T> r(K, S);
+  for (int64_t row = begin; row < end; ++row) {
+    load_row(r, j.u + row * K * 3, j.w + row * K, j.idx + row * K);
+    if (r.n_valid == 0) continue;
+    forward_row(S, r, j.p, row / j.M, false);
+    T* mu = j.out_mean + row * S;
+    T* sq = j.out_m2 + row * S;
+    for (int64_t k = 0; k < K; ++k) {
+      if (!r.valid[k]) continue;
+      for (int s = 0; s < S; ++s) mu[s] += r.z2[k * S + s];
+    }
+    for (int s = 0; s < S; ++s) mu[s] /= T(r.n_valid);
+    for (int64_t k = 0; k < K; ++k) {
+      if (!r.valid[k]) continue;
+      for (int s = 0; s < S; ++s) {
+        const T d = r.z2[k * S + s] - mu[s];
+        sq[s] += d * d;
+      }
+    }
+  }
+}
+
+// Aggregate forward of rows [begin, end): F[s, c] = sum_k A[k, s] x[idx_k, c].
+template <typename T, typename SI>
+PF_CPU_CLONES void aggregate_rows(const Job<T>& j, SI S, int64_t begin, int64_t end) {
+  const int64_t K = j.K, Cin = j.Cin;
+  Row<T> r(K, S);
+  for (int64_t row = begin; row < end; ++row) {
+    const int64_t b = row / j.M;
+    const int64_t* ids = j.idx + row * K;
+    load_row(r, j.u + row * K * 3, j.w + row * K, ids);
+    if (r.n_valid == 0) continue;
+    forward_row(S, r, j.p, b, true);
+    T* f = j.out_F + row * S * Cin;
+    for (int64_t k = 0; k < K; ++k) {
+      if (!r.valid[k]) continue;
+      const T* xr = j.x + (b * j.N + ids[k]) * Cin;
+      for (int s = 0; s < S; ++s) axpy(Cin, r.a[k * S + s], xr, f + s * Cin);
+    }
+  }
+}
+
+// Backward of the chunks [begin, end) (chunk = kRowsPerChunk rows of one sample, one partial row each): the
+// stats backward (kAggregate = false) or the aggregate backward, which also stores A for the grad_x pass.
+template <bool kAggregate, typename T, typename SI>
+PF_CPU_CLONES void backward_chunks(const Job<T>& j, SI S, int64_t begin, int64_t end) {
+  const int64_t K = j.K, M = j.M, Cin = j.Cin, N = j.N;
+  const FkaParamLayout L = fka_param_layout(S);
+  Row<T> r(K, S);
+  for (int64_t task = begin; task < end; ++task) {
+    const int64_t b = task / j.chunks, c = task % j.chunks;
+    T* acc = j.partial + task * L.size;
+    for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
+      const int64_t row = b * M + m;
+      const int64_t* ids = j.idx + row * K;
+      load_row(r, j.u + row * K * 3, j.w + row * K, ids);
+      if (r.n_valid == 0) continue;
+      forward_row(S, r, j.p, b, kAggregate);
+      std::fill(r.gw.begin(), r.gw.end(), T(0));
+      if constexpr (kAggregate) {
+        std::copy(r.a.begin(), r.a.end(), j.align + row * K * S);
+        // grad A = grad_F . x_gathered^T, then through A = relu(z3) * w.
+        const T* gf = j.grad_F + row * S * Cin;
+        for (int64_t k = 0; k < K; ++k) {
+          const T* xr = r.valid[k] ? j.x + (b * N + ids[k]) * Cin : nullptr;
+          for (int s = 0; s < S; ++s) {
+            const T ga = xr != nullptr ? dot(gf + s * Cin, xr, Cin) : T(0);
+            const T z = r.z3[k * S + s];
+            r.gw[k] += ga * fka_relu(z);
+            r.gz3[k * S + s] = z > T(0) ? ga * r.w[k] : T(0);
+          }
+        }
+        // Layer 3 (pooled on layer 2), then through norm 2.
+        acc_pooled_layer(S, r, r.gz3, r.h2, r.g2, acc + L.fc3);
+        std::fill(r.gh.begin(), r.gh.end(), T(0));
+        for (int64_t k = 0; k < K; ++k) fka_linear_t_acc(S, S, j.p.fc3, 2 * S, 0, &r.gz3[k * S], &r.gh[k * S]);
+        std::fill(r.gg.begin(), r.gg.end(), T(0));
+        fka_linear_t_acc(S, S, j.p.fc3, 2 * S, S, r.G.data(), r.gg.data());
+        route_pool(S, r, r.h2, r.am2);
+        norm_backward(S, r, j.p.norm2 + b * 3 * S, r.z2, acc + L.norm2);
+      } else {
+        // mean = sum z2 / n and m2 = sum (z2 - mean)^2 over the valid entries; sum (z2 - mean) = 0.
+        const T* gm = j.grad_mean + row * S;
+        const T* gs = j.grad_m2 + row * S;
+        const T* mu = j.mean + row * S;
+        for (int64_t k = 0; k < K; ++k) {
+          for (int s = 0; s < S; ++s) {
+            r.gz[k * S + s] = r.valid[k] ? gm[s] / T(r.n_valid) + T(2) * gs[s] * (r.z2[k * S + s] - mu[s]) : T(0);
+          }
+        }
+      }
+      backward_layers_1_2(S, r, j.p, b, L, acc, j.grad_u + row * K * 3, j.grad_w + row * K);
+    }
+  }
+}
+
+// grad_x of the tasks [begin, end) (task = sample x block of kChannelBlock channels): for every entry (m, k) in
+// order, grad_x[b, idx, c] += sum_s A[b, m, k, s] grad_F[b, m, s, c].
+template <typename T>
+PF_CPU_CLONES void grad_x_tasks(const Job<T>& j, int64_t begin, int64_t end) {
+  const int64_t K = j.K, M = j.M, S = j.S, Cin = j.Cin;
+  const int64_t cblocks = (Cin + kChannelBlock - 1) / kChannelBlock;
+  for (int64_t task = begin; task < end; ++task) {
+    const int64_t b = task / cblocks;
+    const int64_t c0 = (task % cblocks) * kChannelBlock, c1 = std::min(Cin, c0 + kChannelBlock);
+    for (int64_t m = 0; m < M; ++m) {
+      const int64_t row = b * M + m;
+      const T* gf = j.grad_F + row * S * Cin;
+      for (int64_t k = 0; k < K; ++k) {
+        const int64_t n = j.idx[row * K + k];
+        if (n < 0) continue;
+        const T* a = j.align + (row * K + k) * S;
+        T* gx = j.grad_x + (b * j.N + n) * Cin;
+        for (int64_t s = 0; s < S; ++s) axpy(c1 - c0, a[s], gf + s * Cin + c0, gx + c0);
+      }
+    }
+  }
+}
+
+// Contiguous inputs and the transposed weights of one call.
+struct Inputs {
+  at::Tensor x, u, w, idx, fc1, fc2, fc3, norm1, norm2;
+  TransposedWeights t;
+  Inputs(const at::Tensor* x_, const at::Tensor& u_, const at::Tensor& w_, const at::Tensor& idx_,
+         const at::Tensor& fc1_, const at::Tensor& norm1_, const at::Tensor& fc2_, const at::Tensor* norm2_,
+         const at::Tensor* fc3_)
+      : x(x_ ? x_->contiguous() : at::Tensor()), u(u_.contiguous()), w(w_.contiguous()), idx(idx_.contiguous()),
+        fc1(fc1_.contiguous()), fc2(fc2_.contiguous()), fc3(fc3_ ? fc3_->contiguous() : at::Tensor()),
+        norm1(norm1_.contiguous()), norm2(norm2_ ? norm2_->contiguous() : at::Tensor()),
+        t(fc1, fc2, fc3_ ? &fc3 : nullptr) {}
+
+  template <typename T>
+  Job<T> job() const {
+    Job<T> j{};
+    j.p = weights_of<T>(fc1, norm1, fc2, norm2.defined() ? &norm2 : nullptr, fc3.defined() ? &fc3 : nullptr, t);
+    j.x = x.defined() ? x.data_ptr<T>() : nullptr;
+    j.u = u.data_ptr<T>();
+    j.w = w.data_ptr<T>();
+    j.idx = idx.data_ptr<int64_t>();
+    j.B = u.size(0);
+    j.M = u.size(1);
+    j.K = u.size(2);
+    j.N = x.defined() ? x.size(1) : 0;
+    j.Cin = x.defined() ? x.size(2) : 0;
+    j.S = fc1.size(0);
+    j.chunks = (j.M + kRowsPerChunk - 1) / kRowsPerChunk;
+    return j;
+  }
+};
+
 }  // namespace
 
 std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w,
@@ -260,40 +430,13 @@ std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const 
   at::Tensor mean = at::zeros({B, M, S}, u.options());
   at::Tensor m2 = at::zeros({B, M, S}, u.options());
   if (B * M == 0 || K == 0) return {mean, m2};
-  const at::Tensor uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
-  const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
-  const TransposedWeights tw(f1, f2, nullptr);
+  const Inputs in(nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
   AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_cpu", [&] {
-    using T = scalar_t;
-    const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr, tw);
-    const T* u_ptr = uc.data_ptr<T>();
-    const T* w_ptr = wc.data_ptr<T>();
-    const int64_t* i_ptr = ic.data_ptr<int64_t>();
-    T* mean_ptr = mean.data_ptr<T>();
-    T* m2_ptr = m2.data_ptr<T>();
+    Job<scalar_t> j = in.job<scalar_t>();
+    j.out_mean = mean.data_ptr<scalar_t>();
+    j.out_m2 = m2.data_ptr<scalar_t>();
     dispatch_kernel_size(S, [&](auto SS) {
-      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
-        Row<T> r(K, S);
-        for (int64_t row = begin; row < end; ++row) {
-          load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
-          if (r.n_valid == 0) continue;
-          forward_row(SS, r, p, row / M, false);
-          T* mu = mean_ptr + row * S;
-          T* sq = m2_ptr + row * S;
-          for (int64_t k = 0; k < K; ++k) {
-            if (!r.valid[k]) continue;
-            for (int64_t s = 0; s < S; ++s) mu[s] += r.z2[k * S + s];
-          }
-          for (int64_t s = 0; s < S; ++s) mu[s] /= T(r.n_valid);
-          for (int64_t k = 0; k < K; ++k) {
-            if (!r.valid[k]) continue;
-            for (int64_t s = 0; s < S; ++s) {
-              const T d = r.z2[k * S + s] - mu[s];
-              sq[s] += d * d;
-            }
-          }
-        }
-      });
+      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) { stats_rows(j, SS, begin, end); });
     });
   });
   return {mean, m2};
@@ -318,48 +461,19 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
   at::Tensor grad_w = at::zeros_like(w, at::MemoryFormat::Contiguous);
   at::Tensor partial = at::zeros({B, chunks, L.size}, u.options());
   if (B * M > 0 && K > 0) {
-    const at::Tensor uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
-    const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
-    const at::Tensor gmc = grad_mean.contiguous(), gsc = grad_m2.contiguous(), mc = mean.contiguous();
-    const TransposedWeights tw(f1, f2, nullptr);
+    const Inputs in(nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
+    const at::Tensor gm = grad_mean.contiguous(), gs = grad_m2.contiguous(), mu = mean.contiguous();
     AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_backward_cpu", [&] {
-      using T = scalar_t;
-      const Weights<T> p = weights_of<T>(f1, n1, f2, nullptr, nullptr, tw);
-      const T* u_ptr = uc.data_ptr<T>();
-      const T* w_ptr = wc.data_ptr<T>();
-      const int64_t* i_ptr = ic.data_ptr<int64_t>();
-      const T* gm_ptr = gmc.data_ptr<T>();
-      const T* gs_ptr = gsc.data_ptr<T>();
-      const T* mean_ptr = mc.data_ptr<T>();
-      T* gu_ptr = grad_u.data_ptr<T>();
-      T* gw_ptr = grad_w.data_ptr<T>();
-      T* part_ptr = partial.data_ptr<T>();
+      Job<scalar_t> j = in.job<scalar_t>();
+      j.grad_mean = gm.data_ptr<scalar_t>();
+      j.grad_m2 = gs.data_ptr<scalar_t>();
+      j.mean = mu.data_ptr<scalar_t>();
+      j.grad_u = grad_u.data_ptr<scalar_t>();
+      j.grad_w = grad_w.data_ptr<scalar_t>();
+      j.partial = partial.data_ptr<scalar_t>();
       dispatch_kernel_size(S, [&](auto SS) {
-        at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
-          Row<T> r(K, S);
-          for (int64_t task = begin; task < end; ++task) {
-            const int64_t b = task / chunks, c = task % chunks;
-            T* acc = part_ptr + task * L.size;
-            for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
-              const int64_t row = b * M + m;
-              load_row(r, u_ptr + row * K * 3, w_ptr + row * K, i_ptr + row * K);
-              if (r.n_valid == 0) continue;
-              forward_row(SS, r, p, b, false);
-              // mean = sum z2 / n and m2 = sum (z2 - mean)^2 over the valid entries; sum (z2 - mean) = 0.
-              const T* gm = gm_ptr + row * S;
-              const T* gs = gs_ptr + row * S;
-              const T* mu = mean_ptr + row * S;
-              std::fill(r.gw.begin(), r.gw.end(), T(0));
-              for (int64_t k = 0; k < K; ++k) {
-                for (int64_t s = 0; s < S; ++s) {
-                  r.gz[k * S + s] =
-                      r.valid[k] ? gm[s] / T(r.n_valid) + T(2) * gs[s] * (r.z2[k * S + s] - mu[s]) : T(0);
-                }
-              }
-              backward_layers_1_2(SS, r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
-            }
-          }
-        });
+        at::parallel_for(0, B * chunks, 1,
+                         [&](int64_t begin, int64_t end) { backward_chunks<false>(j, SS, begin, end); });
       });
     });
   }
@@ -379,39 +493,12 @@ at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const
   check_fkaconv_idx_values_cpu(op, idx, N);
   at::Tensor out = at::zeros({B, M, S, Cin}, u.options());
   if (B * M == 0 || K == 0 || Cin == 0) return out;
-  const at::Tensor xc = x.contiguous(), uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
-  const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
-  const at::Tensor n2 = norm2.contiguous(), f3 = fc3.contiguous();
-  const TransposedWeights tw(f1, f2, &f3);
+  const Inputs in(&x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_cpu", [&] {
-    using T = scalar_t;
-    const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3, tw);
-    const T* x_ptr = xc.data_ptr<T>();
-    const T* u_ptr = uc.data_ptr<T>();
-    const T* w_ptr = wc.data_ptr<T>();
-    const int64_t* i_ptr = ic.data_ptr<int64_t>();
-    T* o_ptr = out.data_ptr<T>();
+    Job<scalar_t> j = in.job<scalar_t>();
+    j.out_F = out.data_ptr<scalar_t>();
     dispatch_kernel_size(S, [&](auto SS) {
-      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) {
-        Row<T> r(K, S);
-        for (int64_t row = begin; row < end; ++row) {
-          const int64_t b = row / M;
-          const int64_t* ids = i_ptr + row * K;
-          load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
-          if (r.n_valid == 0) continue;
-          forward_row(SS, r, p, b, true);
-          T* f = o_ptr + row * S * Cin;
-          for (int64_t k = 0; k < K; ++k) {
-            if (!r.valid[k]) continue;
-            const T* xr = x_ptr + (b * N + ids[k]) * Cin;
-            for (int64_t s = 0; s < S; ++s) {
-              const T a = r.a[k * S + s];
-              T* fs = f + s * Cin;
-              for (int64_t c = 0; c < Cin; ++c) fs[c] += a * xr[c];
-            }
-          }
-        }
-      });
+      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) { aggregate_rows(j, SS, begin, end); });
     });
   });
   return out;
@@ -437,90 +524,25 @@ fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, co
   at::Tensor grad_w = at::zeros_like(w, at::MemoryFormat::Contiguous);
   at::Tensor partial = at::zeros({B, chunks, L.size}, u.options());
   if (B * M > 0 && K > 0) {
-    const at::Tensor xc = x.contiguous(), uc = u.contiguous(), wc = w.contiguous(), ic = idx.contiguous();
-    const at::Tensor f1 = fc1.contiguous(), n1 = norm1.contiguous(), f2 = fc2.contiguous();
-    const at::Tensor n2 = norm2.contiguous(), f3 = fc3.contiguous(), gF = grad_F.contiguous();
-    const TransposedWeights tw(f1, f2, &f3);
+    const Inputs in(&x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
+    const at::Tensor gF = grad_F.contiguous();
     // The alignment weights A of every entry, for the grad_x pass (S values per entry; the gathered
     // features and the other intermediates are never stored).
     at::Tensor align = at::empty({B, M, K, S}, u.options());
     AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_backward_cpu", [&] {
-      using T = scalar_t;
-      const Weights<T> p = weights_of<T>(f1, n1, f2, &n2, &f3, tw);
-      const T* x_ptr = xc.data_ptr<T>();
-      const T* u_ptr = uc.data_ptr<T>();
-      const T* w_ptr = wc.data_ptr<T>();
-      const int64_t* i_ptr = ic.data_ptr<int64_t>();
-      const T* gF_ptr = gF.data_ptr<T>();
-      T* a_ptr = align.data_ptr<T>();
-      T* gx_ptr = grad_x.data_ptr<T>();
-      T* gu_ptr = grad_u.data_ptr<T>();
-      T* gw_ptr = grad_w.data_ptr<T>();
-      T* part_ptr = partial.data_ptr<T>();
+      Job<scalar_t> j = in.job<scalar_t>();
+      j.grad_F = gF.data_ptr<scalar_t>();
+      j.grad_x = grad_x.data_ptr<scalar_t>();
+      j.grad_u = grad_u.data_ptr<scalar_t>();
+      j.grad_w = grad_w.data_ptr<scalar_t>();
+      j.partial = partial.data_ptr<scalar_t>();
+      j.align = align.data_ptr<scalar_t>();
       dispatch_kernel_size(S, [&](auto SS) {
-        at::parallel_for(0, B * chunks, 1, [&](int64_t begin, int64_t end) {
-          Row<T> r(K, S);
-          for (int64_t task = begin; task < end; ++task) {
-            const int64_t b = task / chunks, c = task % chunks;
-            T* acc = part_ptr + task * L.size;
-            const T* n2b = p.norm2 + b * 3 * S;
-            for (int64_t m = c * kRowsPerChunk; m < std::min(M, (c + 1) * kRowsPerChunk); ++m) {
-              const int64_t row = b * M + m;
-              const int64_t* ids = i_ptr + row * K;
-              load_row(r, u_ptr + row * K * 3, w_ptr + row * K, ids);
-              if (r.n_valid == 0) continue;
-              forward_row(SS, r, p, b, true);
-              std::copy(r.a.begin(), r.a.end(), a_ptr + row * K * S);
-              // grad A = grad_F . x_gathered^T, then through A = relu(z3) * w.
-              const T* gf = gF_ptr + row * S * Cin;
-              std::fill(r.gw.begin(), r.gw.end(), T(0));
-              for (int64_t k = 0; k < K; ++k) {
-                const T* xr = r.valid[k] ? x_ptr + (b * N + ids[k]) * Cin : nullptr;
-                for (int64_t s = 0; s < S; ++s) {
-                  const T ga = xr != nullptr ? dot(gf + s * Cin, xr, Cin) : T(0);
-                  const T z = r.z3[k * S + s];
-                  r.gw[k] += ga * fka_relu(z);
-                  r.gz3[k * S + s] = z > T(0) ? ga * r.w[k] : T(0);
-                }
-              }
-              // Layer 3 (pooled on layer 2).
-              acc_pooled_layer(SS, r, r.gz3, r.h2, r.g2, acc + L.fc3);
-              std::fill(r.gh.begin(), r.gh.end(), T(0));
-              for (int64_t k = 0; k < K; ++k) {
-                fka_linear_t_acc(SS, SS, p.fc3, int(2 * S), 0, &r.gz3[k * S], &r.gh[k * S]);
-              }
-              std::fill(r.gg.begin(), r.gg.end(), T(0));
-              fka_linear_t_acc(SS, SS, p.fc3, int(2 * S), int(S), r.G.data(), r.gg.data());
-              route_pool(SS, r, r.h2, r.am2);
-              norm_backward(SS, r, n2b, r.z2, acc + L.norm2);
-              backward_layers_1_2(SS, r, p, b, L, acc, gu_ptr + row * K * 3, gw_ptr + row * K);
-            }
-          }
-        });
+        at::parallel_for(0, B * chunks, 1,
+                         [&](int64_t begin, int64_t end) { backward_chunks<true>(j, SS, begin, end); });
       });
-      // grad_x[b, n, c] = sum over the entries (m, k) with idx = n of sum_s A[b, m, k, s] grad_F[b, m, s, c].
       const int64_t cblocks = (Cin + kChannelBlock - 1) / kChannelBlock;
-      at::parallel_for(0, B * cblocks, 1, [&](int64_t begin, int64_t end) {
-        for (int64_t task = begin; task < end; ++task) {
-          const int64_t b = task / cblocks;
-          const int64_t c0 = (task % cblocks) * kChannelBlock, c1 = std::min(Cin, c0 + kChannelBlock);
-          for (int64_t m = 0; m < M; ++m) {
-            const int64_t row = b * M + m;
-            const T* gf = gF_ptr + row * S * Cin;
-            for (int64_t k = 0; k < K; ++k) {
-              const int64_t n = i_ptr[row * K + k];
-              if (n < 0) continue;
-              const T* a = a_ptr + (row * K + k) * S;
-              T* gx = gx_ptr + (b * N + n) * Cin;
-              for (int64_t s = 0; s < S; ++s) {
-                const T as = a[s];
-                const T* gfs = gf + s * Cin;
-                for (int64_t ci = c0; ci < c1; ++ci) gx[ci] += as * gfs[ci];
-              }
-            }
-          }
-        }
-      });
+      at::parallel_for(0, B * cblocks, 1, [&](int64_t begin, int64_t end) { grad_x_tasks(j, begin, end); });
     });
   }
   std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);

@@ -161,7 +161,8 @@ __device__ int load_row(const FkaArgs<T>& a, const Workspace<T>& ws, int64_t row
   return warp_sum(count);
 }
 
-// g[s] = max_k h(k, s) * w_k and its first argmax, scanning k upwards like the CPU (one lane per s).
+// g[s] = max_k h(k, s) * w_k and its first argmax, scanning k upwards with a strict > like the CPU (ties keep
+// the lowest k), one lane per s.
 template <typename T, typename H>
 __device__ void pool_row(const Workspace<T>& ws, int64_t K, int lane, H h, T* g, int* am) {
   if (lane < S) {
@@ -170,7 +171,7 @@ __device__ void pool_row(const Workspace<T>& ws, int64_t K, int lane, H h, T* g,
     int best_k = 0;
     for (int64_t k = 1; k < K; ++k) {
       const T v = h(k, s) * ws.ent[4 * k + 3];
-      if (fka_max_better(v, k, best, int64_t(best_k))) {
+      if (v > best) {
         best = v;
         best_k = int(k);
       }

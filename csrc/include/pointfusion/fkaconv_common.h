@@ -14,7 +14,8 @@
 // they are computed once per row ("pool constants" c2, c3).
 //
 // Max-pool rule: ties go to the lowest k, like torch.max, so gradients are routed to the same entry as in
-// LightConvPoint. Invalid entries take part with u = 0, w = 0 (value 0), as in the reference.
+// LightConvPoint: every backend scans k upwards and replaces the best only on a strictly larger value. Invalid
+// entries take part with u = 0, w = 0 (value 0), as in the reference.
 //
 // The functions take the kernel size as `SI S`: a plain int on the CPU (any S), FixedInt<16> on the GPU,
 // where the loop bounds become compile-time constants and the per-entry arrays stay in registers.
@@ -22,13 +23,18 @@
 
 #include "pointfusion/common.h"
 
-// Full unrolling of the per-entry loops keeps the accumulators of a compile-time S in registers.
+// PF_UNROLL: full unrolling, which keeps local accumulator arrays of a compile-time S in registers.
+// PF_UNROLL_EW for elementwise loops over memory: unrolled on the GPU, left to GCC's loop vectoriser on the CPU
+// (it vectorises them far better when they are not unrolled first).
 #if defined(__CUDACC__) || defined(__clang__)
 #define PF_UNROLL _Pragma("unroll")
+#define PF_UNROLL_EW _Pragma("unroll")
 #elif defined(__GNUC__)
 #define PF_UNROLL _Pragma("GCC unroll 16")
+#define PF_UNROLL_EW
 #else
 #define PF_UNROLL
+#define PF_UNROLL_EW
 #endif
 
 namespace pointfusion {
@@ -73,11 +79,18 @@ PF_HOST_DEVICE inline T fka_norm_pre(SI S_, const T* norm, int s, T z) {
 template <typename T, typename SI>
 PF_HOST_DEVICE inline void fka_layer1(SI S_, const T* fc1t, const T* norm1, const T* u, T* z1, T* h1) {
   const int S = S_;  // a plain int: GCC honours the unroll pragmas
-  PF_UNROLL
+  // Locals first: the outputs may alias the inputs as far as the compiler knows, which would serialise the loop.
+  const T u0 = u[0], u1 = u[1], u2 = u[2];
+  T z[FkaCap<SI>::value], h[FkaCap<SI>::value];
+  PF_UNROLL_EW
   for (int s = 0; s < S; ++s) {
-    const T z = fc1t[s] * u[0] + fc1t[S + s] * u[1] + fc1t[2 * S + s] * u[2];
-    if (z1 != nullptr) z1[s] = z;
-    h1[s] = fka_relu(fka_norm_pre(S, norm1, s, z));
+    z[s] = fc1t[s] * u0 + fc1t[S + s] * u1 + fc1t[2 * S + s] * u2;
+    h[s] = fka_relu(fka_norm_pre(S, norm1, s, z[s]));
+  }
+  PF_UNROLL_EW
+  for (int s = 0; s < S; ++s) {
+    if (z1 != nullptr) z1[s] = z[s];
+    h1[s] = h[s];
   }
 }
 
@@ -127,13 +140,6 @@ PF_HOST_DEVICE inline void fka_layer_pool(SI S_, const T* fct, const T* c, const
   }
 }
 
-// Max-pool update: does entry k with value v replace the current best (v_best, k_best)? Ties go to the lower
-// k whatever the visiting order, so a tree reduction gives the same argmax as a scan.
-template <typename T>
-PF_HOST_DEVICE inline bool fka_max_better(T v, int64_t k, T v_best, int64_t k_best) {
-  return v > v_best || (v == v_best && k < k_best);
-}
-
 // gin[j] += sum_s fc[s * ld + col0 + j] * g[s] for j < ncols: the input gradient of a 1x1 layer (or half of
 // one), with fc in its own [S, ld] layout (unit stride over j).   fc [S, ld], g [S]; in/out gin [ncols]
 template <typename T, typename SI, typename NI>
@@ -158,8 +164,11 @@ PF_HOST_DEVICE inline void fka_linear_t_acc(SI S_, NI ncols_, const T* fc, int l
 template <typename T, typename SI>
 PF_HOST_DEVICE inline void fka_norm_relu_backward(SI S_, const T* norm, const T* z, const T* gh, T* gp) {
   const int S = S_;  // a plain int: GCC honours the unroll pragmas
-  PF_UNROLL
-  for (int s = 0; s < S; ++s) gp[s] = fka_norm_pre(S, norm, s, z[s]) > T(0) ? gh[s] : T(0);
+  T out[FkaCap<SI>::value];
+  PF_UNROLL_EW
+  for (int s = 0; s < S; ++s) out[s] = fka_norm_pre(S, norm, s, z[s]) > T(0) ? gh[s] : T(0);
+  PF_UNROLL_EW
+  for (int s = 0; s < S; ++s) gp[s] = out[s];
 }
 
 // Layout of one row of parameter-gradient partials (P values): fc1 [S, 3] | fc2 [S, 2S] | fc3 [S, 2S] |
