@@ -22,7 +22,7 @@ namespace {
 
 constexpr int64_t kRowsPerChunk = 16;   // rows per parameter-gradient partial
 constexpr int64_t kRowGrain = 16;       // rows per parallel task in the forward kernels
-constexpr int64_t kChannelBlock = 16;   // channels per task of the grad_x pass
+constexpr int64_t kChannelBlock = 64;   // channels per task of the grad_x pass
 
 // Weights in both layouts: transposed (input-major) for the forward layers, as given for the backward.
 template <typename T>
@@ -45,16 +45,96 @@ struct TransposedWeights {
       : fc1t(fc1.t().contiguous()), fc2t(fc2.t().contiguous()), fc3t(fc3 ? fc3->t().contiguous() : at::Tensor()) {}
 };
 
-// sum_c a[c] * b[c] with 8 independent partial sums (vectorisable without reassociating a single sum).
+// y[i] += a * x[i]; restrict parameters (kept through inlining) let the compiler vectorise it.
+template <typename T, typename NI>
+inline void axpy(NI n_, T a, const T* __restrict__ x, T* __restrict__ y) {
+  const int64_t n = n_;
+  for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
+}
+
+// The three products with the features, register-tiled over channel tiles of kTile<T> (64 bytes, one AVX-512
+// register): for a full tile every accumulator is a compile-time-indexed local array, kept in registers; the
+// last partial tile takes a plain loop. Each output is summed in input order (entries k, then s).
 template <typename T>
-T dot(const T* a, const T* b, int64_t n) {
-  T part[8] = {T(0), T(0), T(0), T(0), T(0), T(0), T(0), T(0)};
-  int64_t c = 0;
-  for (; c + 8 <= n; c += 8) {
-    for (int l = 0; l < 8; ++l) part[l] += a[c + l] * b[c + l];
+constexpr int kTile = 64 / int(sizeof(T));
+
+// F[s, c] = sum_k A[k, s] xs[k][c] over the valid entries (xs[k] == nullptr: invalid).
+//   a [K, S], xs [K] row pointers into x; out f [S, Cin]
+template <typename T, typename SI>
+inline void aggregate_features(SI S_, int64_t K, const T* a, const T* const* xs, int64_t Cin, T* f) {
+  const int S = S_;
+  constexpr int W = kTile<T>;
+  int64_t c0 = 0;
+  for (; c0 + W <= Cin; c0 += W) {
+    T acc[FkaCap<SI>::value][W];
+    PF_UNROLL
+    for (int s = 0; s < S; ++s) {
+      PF_UNROLL
+      for (int c = 0; c < W; ++c) acc[s][c] = T(0);
+    }
+    for (int64_t k = 0; k < K; ++k) {
+      if (xs[k] == nullptr) continue;
+      const T* xr = xs[k] + c0;
+      PF_UNROLL
+      for (int s = 0; s < S; ++s) {
+        const T as = a[k * S + s];
+        PF_UNROLL
+        for (int c = 0; c < W; ++c) acc[s][c] += as * xr[c];
+      }
+    }
+    PF_UNROLL
+    for (int s = 0; s < S; ++s) {
+      PF_UNROLL
+      for (int c = 0; c < W; ++c) f[s * Cin + c0 + c] = acc[s][c];
+    }
   }
-  for (int l = 0; c < n; ++c, ++l) part[l] += a[c] * b[c];
-  return ((part[0] + part[1]) + (part[2] + part[3])) + ((part[4] + part[5]) + (part[6] + part[7]));
+  if (c0 == Cin) return;
+  for (int64_t k = 0; k < K; ++k) {
+    if (xs[k] == nullptr) continue;
+    for (int s = 0; s < S; ++s) axpy(Cin - c0, a[k * S + s], xs[k] + c0, f + s * Cin + c0);
+  }
+}
+
+// ga[s] = sum_c gft[c, s] xr[c]: one entry's gradient of A, from the row's grad_F transposed (one FMA of
+// S lanes per channel, no horizontal sums).   gft [Cin, S], xr [Cin]; out ga [S]
+template <typename T, typename SI>
+inline void grad_alignment(SI S_, const T* gft, const T* xr, int64_t Cin, T* ga) {
+  const int S = S_;
+  T acc[FkaCap<SI>::value];
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) acc[s] = T(0);
+  for (int64_t c = 0; c < Cin; ++c) {
+    const T xc = xr[c];
+    const T* g = gft + c * S;
+    PF_UNROLL
+    for (int s = 0; s < S; ++s) acc[s] += g[s] * xc;
+  }
+  PF_UNROLL
+  for (int s = 0; s < S; ++s) ga[s] = acc[s];
+}
+
+// gx[c] += sum_s a[s] gf[s, c] for c in [c0, c1): one entry's contribution to grad_x.
+template <typename T>
+inline void grad_features(int64_t S, const T* a, const T* gf, int64_t Cin, int64_t c0, int64_t c1, T* gx) {
+  constexpr int W = kTile<T>;
+  int64_t c = c0;
+  for (; c + W <= c1; c += W) {
+    T acc[W];
+    PF_UNROLL
+    for (int i = 0; i < W; ++i) acc[i] = gx[c + i];
+    for (int64_t s = 0; s < S; ++s) {
+      const T as = a[s];
+      PF_UNROLL
+      for (int i = 0; i < W; ++i) acc[i] += as * gf[s * Cin + c + i];
+    }
+    PF_UNROLL
+    for (int i = 0; i < W; ++i) gx[c + i] = acc[i];
+  }
+  for (; c < c1; ++c) {
+    T v = gx[c];
+    for (int64_t s = 0; s < S; ++s) v += a[s] * gf[s * Cin + c];
+    gx[c] = v;
+  }
 }
 
 // Calls f(S) with S = 16 as a compile-time constant (fully unrolled per-entry loops), else as a runtime int.
@@ -78,10 +158,12 @@ struct Row {
   std::vector<int64_t> am1, am2;    // [S] argmax entry of each pool
   std::vector<T> gz3, gh, gz, gw;   // backward: grad z3, grad h (layer 2, then 1), grad z (2, then 1); gw [K]
   std::vector<T> G, gg;             // [S] sum_k of a grad z, grad of a pool
-  Row(int64_t K_, int64_t S_)
+  std::vector<const T*> xs;         // [K] feature rows of the valid entries (nullptr: invalid)
+  std::vector<T> gft;               // [Cin, S] the row's grad_F transposed (aggregate backward)
+  Row(int64_t K_, int64_t S_, int64_t Cin = 0)
       : K(K_), S(S_), u(K_ * 3), w(K_), valid(K_), z1(K_ * S_), h1(K_ * S_), z2(K_ * S_), h2(K_ * S_),
         z3(K_ * S_), a(K_ * S_), g1(S_), g2(S_), c2(S_), c3(S_), am1(S_), am2(S_), gz3(K_ * S_), gh(K_ * S_),
-        gz(K_ * S_), gw(K_), G(S_), gg(S_) {}
+        gz(K_ * S_), gw(K_), G(S_), gg(S_), xs(K_), gft(Cin * S_) {}
 };
 
 template <typename T>
@@ -94,13 +176,6 @@ void load_row(Row<T>& r, const T* u, const T* w, const int64_t* idx) {
     for (int d = 0; d < 3; ++d) r.u[3 * k + d] = ok ? u[3 * k + d] : T(0);
     r.w[k] = ok ? w[k] : T(0);
   }
-}
-
-// y[i] += a * x[i]; restrict parameters (kept through inlining) let the compiler vectorise it.
-template <typename T, typename NI>
-inline void axpy(NI n_, T a, const T* __restrict__ x, T* __restrict__ y) {
-  const int64_t n = n_;
-  for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
 }
 
 // g[s] = max_k h[k, s] * w[k], am[s] its first argmax (k upwards, strict >: ties keep the lowest k).
@@ -220,14 +295,19 @@ void backward_layers_1_2(SI S, Row<T>& r, const Weights<T>& p, int64_t b, const 
   fka_linear_t_acc(S, S, p.fc2, 2 * S, S, r.G.data(), r.gg.data());
   route_pool(S, r, r.h1, r.am1);
   norm_backward(S, r, p.norm1 + b * 3 * S, r.z1, acc + L.norm1);
+  T g_fc1[3][FkaCap<SI>::value];  // transposed, [3, S]: vectorised over s
+  for (int d = 0; d < 3; ++d) {
+    for (int s = 0; s < S; ++s) g_fc1[d][s] = T(0);
+  }
   for (int64_t k = 0; k < K; ++k) {
-    for (int s = 0; s < S; ++s) {
-      for (int d = 0; d < 3; ++d) acc[L.fc1 + 3 * s + d] += r.gz[k * S + s] * r.u[3 * k + d];
-    }
+    for (int d = 0; d < 3; ++d) axpy(S, r.u[3 * k + d], &r.gz[k * S], g_fc1[d]);
     T g3[3] = {T(0), T(0), T(0)};
     fka_linear_t_acc(S, 3, p.fc1, 3, 0, &r.gz[k * S], g3);
     for (int d = 0; d < 3; ++d) gu[3 * k + d] = r.valid[k] ? g3[d] : T(0);
     gw[k] = r.valid[k] ? r.gw[k] : T(0);
+  }
+  for (int s = 0; s < S; ++s) {
+    for (int d = 0; d < 3; ++d) acc[L.fc1 + 3 * s + d] += g_fc1[d][s];
   }
 }
 
@@ -299,12 +379,8 @@ PF_CPU_CLONES void aggregate_rows(const Job<T>& j, SI S, int64_t begin, int64_t 
     load_row(r, j.u + row * K * 3, j.w + row * K, ids);
     if (r.n_valid == 0) continue;
     forward_row(S, r, j.p, b, true);
-    T* f = j.out_F + row * S * Cin;
-    for (int64_t k = 0; k < K; ++k) {
-      if (!r.valid[k]) continue;
-      const T* xr = j.x + (b * j.N + ids[k]) * Cin;
-      for (int s = 0; s < S; ++s) axpy(Cin, r.a[k * S + s], xr, f + s * Cin);
-    }
+    for (int64_t k = 0; k < K; ++k) r.xs[k] = r.valid[k] ? j.x + (b * j.N + ids[k]) * Cin : nullptr;
+    aggregate_features(S, K, r.a.data(), r.xs.data(), Cin, j.out_F + row * S * Cin);
   }
 }
 
@@ -314,7 +390,7 @@ template <bool kAggregate, typename T, typename SI>
 PF_CPU_CLONES void backward_chunks(const Job<T>& j, SI S, int64_t begin, int64_t end) {
   const int64_t K = j.K, M = j.M, Cin = j.Cin, N = j.N;
   const FkaParamLayout L = fka_param_layout(S);
-  Row<T> r(K, S);
+  Row<T> r(K, S, kAggregate ? Cin : 0);
   for (int64_t task = begin; task < end; ++task) {
     const int64_t b = task / j.chunks, c = task % j.chunks;
     T* acc = j.partial + task * L.size;
@@ -329,13 +405,20 @@ PF_CPU_CLONES void backward_chunks(const Job<T>& j, SI S, int64_t begin, int64_t
         std::copy(r.a.begin(), r.a.end(), j.align + row * K * S);
         // grad A = grad_F . x_gathered^T, then through A = relu(z3) * w.
         const T* gf = j.grad_F + row * S * Cin;
+        for (int s = 0; s < S; ++s) {
+          for (int64_t c = 0; c < Cin; ++c) r.gft[c * S + s] = gf[s * Cin + c];
+        }
         for (int64_t k = 0; k < K; ++k) {
-          const T* xr = r.valid[k] ? j.x + (b * N + ids[k]) * Cin : nullptr;
+          T ga[FkaCap<SI>::value];
+          if (r.valid[k]) {
+            grad_alignment(S, r.gft.data(), j.x + (b * N + ids[k]) * Cin, Cin, ga);
+          } else {
+            for (int s = 0; s < S; ++s) ga[s] = T(0);
+          }
           for (int s = 0; s < S; ++s) {
-            const T ga = xr != nullptr ? dot(gf + s * Cin, xr, Cin) : T(0);
             const T z = r.z3[k * S + s];
-            r.gw[k] += ga * fka_relu(z);
-            r.gz3[k * S + s] = z > T(0) ? ga * r.w[k] : T(0);
+            r.gw[k] += ga[s] * fka_relu(z);
+            r.gz3[k * S + s] = z > T(0) ? ga[s] * r.w[k] : T(0);
           }
         }
         // Layer 3 (pooled on layer 2), then through norm 2.
@@ -377,9 +460,7 @@ PF_CPU_CLONES void grad_x_tasks(const Job<T>& j, int64_t begin, int64_t end) {
       for (int64_t k = 0; k < K; ++k) {
         const int64_t n = j.idx[row * K + k];
         if (n < 0) continue;
-        const T* a = j.align + (row * K + k) * S;
-        T* gx = j.grad_x + (b * j.N + n) * Cin;
-        for (int64_t s = 0; s < S; ++s) axpy(c1 - c0, a[s], gf + s * Cin + c0, gx + c0);
+        grad_features(S, j.align + (row * K + k) * S, gf, Cin, c0, c1, j.grad_x + (b * j.N + n) * Cin);
       }
     }
   }

@@ -166,7 +166,10 @@ PF_HOST_DEVICE inline void fka_norm_relu_backward(SI S_, const T* norm, const T*
   const int S = S_;  // a plain int: GCC honours the unroll pragmas
   T out[FkaCap<SI>::value];
   PF_UNROLL_EW
-  for (int s = 0; s < S; ++s) out[s] = fka_norm_pre(S, norm, s, z[s]) > T(0) ? gh[s] : T(0);
+  for (int s = 0; s < S; ++s) {
+    const T g = gh[s];  // loaded unconditionally, so the select vectorises
+    out[s] = fka_norm_pre(S, norm, s, z[s]) > T(0) ? g : T(0);
+  }
   PF_UNROLL_EW
   for (int s = 0; s < S; ++s) gp[s] = out[s];
 }
