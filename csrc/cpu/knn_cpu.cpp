@@ -52,14 +52,25 @@ void knn_cpu_impl(const at::Tensor& queries,         // [B, M, D] contiguous
       T threshold = inf;
       for (int64_t n0 = 0; n0 < np; n0 += kBlock) {
         const int64_t bn = std::min(kBlock, np - n0);
-        std::fill(block.begin(), block.begin() + bn, T(0));
-        for (int64_t d = 0; d < D; ++d) {
-          const T qd = q[d];
-          const T* pd = cloud + d * N + n0;
-          T* acc = block.data();
+        T* acc = block.data();
+        if (D == 3) {  // the common case in one fused, vectorisable pass
+          const T qx = q[0], qy = q[1], qz = q[2];
+          const T* px = cloud + n0;
+          const T* py = cloud + N + n0;
+          const T* pz = cloud + 2 * N + n0;
           for (int64_t j = 0; j < bn; ++j) {
-            const T diff = qd - pd[j];
-            acc[j] += diff * diff;
+            const T dx = qx - px[j], dy = qy - py[j], dz = qz - pz[j];
+            acc[j] = dx * dx + dy * dy + dz * dz;
+          }
+        } else {
+          std::fill(acc, acc + bn, T(0));
+          for (int64_t d = 0; d < D; ++d) {
+            const T qd = q[d];
+            const T* pd = cloud + d * N + n0;
+            for (int64_t j = 0; j < bn; ++j) {
+              const T diff = qd - pd[j];
+              acc[j] += diff * diff;
+            }
           }
         }
         for (int64_t j = 0; j < bn; ++j) {
