@@ -1,0 +1,278 @@
+"""The Point-Fusion network (Huynh et al., ICCV 2021, §3): RGB image + sparse 3D points -> dense metric depth.
+
+Where the paper is silent (channels per scale, wiring between Fusion-Nets, how the confidence corrects depth),
+the choices below are ours; docs/architecture.md draws the result with channels and parameter counts.
+
+Data flow (S = number of Fusion-Nets, default 5; scale s has resolution H / 2^s, s = 0 is full resolution):
+
+1. Scale normalisation. Valid points (in front of the camera, inside the image, finite) are compacted to the
+   front with updated lengths. The depth unit u is the median depth of each sample's valid points (1 when it
+   has none), so the network sees depths / u and predicts depth / u: scaling all points by a factor scales the
+   predicted depth by that factor, and with no points the model predicts metric depth from the image alone.
+   For FKAConv the points are centred on their mean and scaled into the unit sphere per sample (paper §4).
+2. Stem: points -> sparse depth map (z-buffer) -> two convs; RGBD (rgb + sparse depth) -> two convs;
+   concatenated. A light image pyramid of stride-2 convs gives features at every scale.
+3. Fusion-Nets from the coarsest scale to the finest. Fusion-Net s takes the pyramid features at scale s, and
+   (except the first) the upsampled features and depth of Fusion-Net s+1. Its parts:
+   - Encoder E: two 2D branches (stride-1 conv; stride-2 conv -> conv -> upsample), summed; a 3D branch
+     (gather features at the points' pixels at this scale -> two FKAConv layers over the points' kNN ->
+     scatter back into an empty map); 2D + 3D summed -> conv -> + input (residual).
+   - Confidence predictor C: three convs + sigmoid -> c in (0, 1).
+   - Decoder D: two convs with a residual -> features f and an initial (log-)depth d0.
+   - The confidence corrects both: f <- c * f + f_prev (the previous scale's upsampled features, residual),
+     and the initial depth is blended with the previous scale's depth: d0 <- c * d0 + (1 - c) * d_prev.
+   - Refinement R: two convs with a residual on [f, d0] -> depth at this scale.
+4. The finest Fusion-Net's depth is the output; all scales' depths are returned (finest first) for the
+   multi-scale loss.
+
+Depths are handled as log(depth / u) inside the network, so the output is positive and the confidence blend is
+a geometric mean in depth space.
+
+Downsampling is by stride-2 3x3 convolutions, whose output pixel i sits on input pixel 2i, so per-scale
+intrinsics use ``scale_intrinsics(..., mode="stride")`` and upsampling maps coarse pixel i to fine pixel 2i.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .. import ops
+from ..nn import FKAConv
+
+
+@dataclass
+class PointFusionConfig:
+    """Architecture settings.
+
+    Attributes:
+        channels: 2D feature channels per scale, finest first (one entry per Fusion-Net).
+        point_channels: hidden channels of the 3D branch per scale (FKAConv C -> P -> C).
+        width: multiplier on every channel count (0.25 gives a small CPU model).
+        num_fusion_nets: 2-6 (the paper's ablation); channel lists are cut or extended.
+        use_3d_branch / use_confidence: ablation switches.
+        neighbors: K of the FKAConv neighbourhoods; kernel_size: S of FKAConv.
+        max_log_depth: clamp of the predicted log(depth / unit) for numerical safety.
+    """
+
+    channels: tuple = (32, 64, 128, 160, 192)
+    point_channels: tuple = (16, 32, 44, 60, 88)
+    stem_channels: int = 32
+    width: float = 1.0
+    num_fusion_nets: int = 5
+    use_3d_branch: bool = True
+    use_confidence: bool = True
+    neighbors: int = 16
+    kernel_size: int = 16
+    max_log_depth: float = 8.0
+    extra: dict = field(default_factory=dict)
+
+    def scaled(self, values) -> list[int]:
+        vals = list(values)
+        while len(vals) < self.num_fusion_nets:  # extend geometrically for a 6th scale
+            vals.append(vals[-1] + (vals[-1] - vals[-2]))
+        return [max(4, int(round(v * self.width))) for v in vals[: self.num_fusion_nets]]
+
+
+def conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+def upsample_stride(x: Tensor, size: tuple[int, int]) -> Tensor:
+    """Upsampling consistent with stride-2 downsampling: coarse pixel i lands on fine pixel 2i (bilinear in
+    between, replicated past the last coarse pixel)."""
+    h, w = x.shape[-2:]
+    y = F.interpolate(x, size=(2 * h - 1, 2 * w - 1), mode="bilinear", align_corners=True) if h > 1 or w > 1 else x
+    y = F.pad(y, (0, size[1] - y.shape[-1], 0, size[0] - y.shape[-2]), mode="replicate")
+    return y[..., : size[0], : size[1]]
+
+
+class PointBranch(nn.Module):
+    """The 3D branch of a Fusion-Net encoder: image features at the points -> two FKAConv -> back to the grid."""
+
+    def __init__(self, channels: int, hidden: int, kernel_size: int, neighbors: int):
+        super().__init__()
+        self.conv1 = FKAConv(channels, hidden, kernel_size=kernel_size, neighbors=neighbors)
+        self.conv2 = FKAConv(hidden, channels, kernel_size=kernel_size, neighbors=neighbors)
+        self.act = nn.LeakyReLU(0.1, inplace=True)
+
+    def forward(self, feat: Tensor, pix: Tensor, pos: Tensor, idx: Tensor, lengths: Tensor) -> Tensor:
+        x = ops.gather_from_image(feat, pix)                               # [B, C, N]
+        x = self.act(self.conv1(x, pos, idx=idx, lengths=lengths, support_lengths=lengths))
+        x = self.act(self.conv2(x, pos, idx=idx, lengths=lengths, support_lengths=lengths))
+        return ops.scatter_to_image(x, pix, feat.shape[-2:], reduce="mean")  # [B, C, H, W], 0 where no point
+
+
+class FusionNet(nn.Module):
+    """One Fusion-Net: encoder (2D + 3D branches), confidence predictor, decoder, refinement."""
+
+    def __init__(self, cin: int, channels: int, point_channels: int, cfg: PointFusionConfig, first: bool):
+        super().__init__()
+        c = channels
+        self.first = first
+        self.inp = conv_bn_relu(cin, c)
+        self.branch_full = conv_bn_relu(c, c)
+        self.branch_half = nn.Sequential(conv_bn_relu(c, c, stride=2), conv_bn_relu(c, c))
+        self.points = PointBranch(c, point_channels, cfg.kernel_size, cfg.neighbors) if cfg.use_3d_branch else None
+        self.fuse = conv_bn_relu(c, c)
+        self.confidence = nn.Sequential(conv_bn_relu(c, c // 2), conv_bn_relu(c // 2, c // 4),
+                                        nn.Conv2d(c // 4, 1, 3, 1, 1)) if cfg.use_confidence else None
+        self.decoder = nn.Sequential(conv_bn_relu(c, c), nn.Conv2d(c, c, 3, 1, 1, bias=False), nn.BatchNorm2d(c))
+        self.depth0 = nn.Conv2d(c, 1, 3, 1, 1)
+        self.refine = nn.Sequential(conv_bn_relu(c + 1, c), nn.Conv2d(c, 1, 3, 1, 1))
+
+    def forward(self, x: Tensor, prev_feat: Optional[Tensor], prev_logd: Optional[Tensor], pix: Optional[Tensor],
+                pos, idx, lengths):
+        x = self.inp(x)
+        # encoder
+        e = self.branch_full(x) + upsample_stride(self.branch_half(x), x.shape[-2:])
+        if self.points is not None and pix is not None:
+            e = e + self.points(x, pix, pos, idx, lengths)
+        e = self.fuse(e) + x
+        # confidence
+        c = torch.sigmoid(self.confidence(e)) if self.confidence is not None else None
+        # decoder
+        f = F.relu(self.decoder(e) + e)
+        logd0 = self.depth0(f)
+        if c is not None:
+            f = c * f
+            if prev_logd is not None:
+                logd0 = c * logd0 + (1 - c) * prev_logd
+        if prev_feat is not None:
+            f = f + prev_feat
+        # refinement
+        logd = logd0 + self.refine(torch.cat([f, logd0], 1))
+        return f, logd, c
+
+
+class PointFusion(nn.Module):
+    """Point-Fusion: ``forward(rgb, points, intrinsics, *, lengths=None) -> dict(depth, confidence, multiscale)``.
+
+    Args of forward:
+        rgb: [B, 3, H, W] float in [0, 1]; any H x W (padded to a multiple of 2^(S-1) inside, cropped back).
+        points: [B, N, 3] camera frame (x right, y down, z forward), any unit; N may be 0.
+        intrinsics: [B, 3, 3] (or [3, 3]) of the rgb grid, pixel centres at integer coordinates.
+        lengths: optional int64 [B], valid points per sample (default N).
+
+    Returns:
+        dict with ``depth`` [B, 1, H, W] (the points' unit, positive), ``confidence`` [B, 1, H, W] in (0, 1) (ones
+        when the confidence predictor is off), ``multiscale`` list of S depth maps [B, 1, H_s, W_s] of the
+        padded grid, finest first, and ``unit`` [B] the depth unit used (median valid point depth or 1).
+    """
+
+    def __init__(self, config: Optional[PointFusionConfig] = None, **overrides):
+        super().__init__()
+        cfg = config or PointFusionConfig()
+        for k, v in overrides.items():
+            if not hasattr(cfg, k):
+                raise ValueError(f"PointFusion: unknown config option {k!r}")
+            setattr(cfg, k, v)
+        if not 2 <= cfg.num_fusion_nets <= 6:
+            raise ValueError(f"PointFusion: num_fusion_nets must be in [2, 6], got {cfg.num_fusion_nets}")
+        self.config = cfg
+        chans = cfg.scaled(cfg.channels)
+        pchans = cfg.scaled(cfg.point_channels)
+        stem = max(8, int(round(cfg.stem_channels * cfg.width)))
+        self.stem_sparse = nn.Sequential(conv_bn_relu(2, stem // 2), conv_bn_relu(stem // 2, stem // 2))
+        self.stem_rgbd = nn.Sequential(conv_bn_relu(5, stem // 2), conv_bn_relu(stem // 2, stem // 2))
+        self.pyramid = nn.ModuleList()
+        cin = stem
+        for s, c in enumerate(chans):
+            self.pyramid.append(conv_bn_relu(cin, c, stride=1 if s == 0 else 2))
+            cin = c
+        self.nets = nn.ModuleList()
+        for s in range(cfg.num_fusion_nets):
+            first = s == cfg.num_fusion_nets - 1
+            extra = 0 if first else chans[s + 1] + 1
+            self.nets.append(FusionNet(chans[s] + extra, chans[s], pchans[s], cfg, first))
+        self.feat_proj = nn.ModuleList(nn.Conv2d(chans[s + 1], chans[s], 1) for s in range(cfg.num_fusion_nets - 1))
+
+    @property
+    def stride(self) -> int:
+        return 2 ** (self.config.num_fusion_nets - 1)
+
+    def forward(self, rgb: Tensor, points: Tensor, intrinsics: Tensor, *, lengths: Optional[Tensor] = None) -> dict:
+        B, _, H, W = rgb.shape
+        if intrinsics.dim() == 2:
+            intrinsics = intrinsics.expand(B, 3, 3)
+        pts, lengths, unit = self._prepare_points(points, intrinsics, (H, W), lengths)
+        # pad to the network stride (bottom/right, so the intrinsics are unchanged)
+        st = self.stride
+        Hp, Wp = math.ceil(H / st) * st, math.ceil(W / st) * st
+        rgb_p = F.pad(rgb, (0, Wp - W, 0, Hp - H), mode="replicate")
+        sizes = [(Hp // 2**s, Wp // 2**s) for s in range(self.config.num_fusion_nets)]
+
+        # per-scale projections of the (compacted, valid) points
+        pix = []
+        for s, size in enumerate(sizes):
+            K_s = ops.scale_intrinsics(intrinsics, (Hp, Wp), size, mode="stride") if s else intrinsics
+            pix.append(ops.project_points(pts, K_s, size, lengths=lengths).pix)
+        proj0 = ops.project_points(pts, intrinsics, (Hp, Wp), lengths=lengths)
+        sparse, mask = ops.sparse_depth(proj0.pix, proj0.depth / unit.view(B, 1), (Hp, Wp))
+        sparse_in = torch.cat([sparse, mask.to(sparse.dtype)], 1)
+
+        # FKAConv coordinates: centred and in the unit sphere per sample; one kNN shared by every layer
+        pos, idx = self._point_geometry(pts, lengths)
+
+        x = torch.cat([self.stem_sparse(sparse_in), self.stem_rgbd(torch.cat([rgb_p, sparse_in], 1))], 1)
+        feats = []
+        for layer in self.pyramid:
+            x = layer(x)
+            feats.append(x)
+        multiscale, conf = [None] * len(sizes), None
+        prev_f = prev_logd = None
+        for s in reversed(range(len(sizes))):
+            inp = feats[s]
+            if prev_f is not None:
+                prev_f = upsample_stride(prev_f, sizes[s])
+                prev_logd = upsample_stride(prev_logd, sizes[s])
+                inp = torch.cat([inp, prev_f, prev_logd], 1)
+                prev_f_proj = self.feat_proj[s](prev_f)
+            else:
+                prev_f_proj = None
+            f, logd, c = self.nets[s](inp, prev_f_proj, prev_logd, pix[s] if pts.shape[1] else None, pos, idx,
+                                      lengths)
+            logd = logd.clamp(-self.config.max_log_depth, self.config.max_log_depth)
+            multiscale[s] = torch.exp(logd.float()) * unit.view(B, 1, 1, 1)
+            prev_f, prev_logd = f, logd
+            conf = c
+        depth = multiscale[0][..., :H, :W]
+        confidence = conf[..., :H, :W].float() if conf is not None else torch.ones_like(depth)
+        return {"depth": depth, "confidence": confidence, "multiscale": multiscale, "unit": unit}
+
+    # ---- point handling ---------------------------------------------------------------------------------------
+    def _prepare_points(self, points: Tensor, K: Tensor, size, lengths: Optional[Tensor]):
+        """Projects at full resolution, compacts the points that land in the image to the front (fixed N), and
+        computes the depth unit (median valid depth, 1 without points)."""
+        B, N = points.shape[:2]
+        points = points.float()
+        if N == 0:
+            return points, torch.zeros(B, dtype=torch.long, device=points.device), points.new_ones(B)
+        proj = ops.project_points(points, K.float(), size, lengths=lengths)
+        valid = proj.pix >= 0                                                   # [B, N]
+        order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices
+        pts = torch.gather(points, 1, order.unsqueeze(-1).expand(B, N, 3))
+        n_valid = valid.sum(1)
+        keep = torch.arange(N, device=points.device).view(1, N) < n_valid.view(B, 1)
+        pts = torch.where(keep.unsqueeze(-1), pts, torch.zeros_like(pts))
+        z = torch.where(keep, pts[..., 2], torch.full_like(pts[..., 2], float("nan")))
+        unit = torch.nanmedian(z, dim=1).values
+        unit = torch.where(n_valid > 0, unit, torch.ones_like(unit))
+        return pts, n_valid, unit
+
+    def _point_geometry(self, pts: Tensor, lengths: Tensor):
+        B, N = pts.shape[:2]
+        if N == 0:
+            return pts.transpose(1, 2), None
+        keep = (torch.arange(N, device=pts.device).view(1, N) < lengths.view(B, 1)).unsqueeze(-1)
+        cnt = lengths.clamp_min(1).view(B, 1, 1).to(pts.dtype)
+        centre = (pts * keep).sum(1, keepdim=True) / cnt
+        rel = torch.where(keep, pts - centre, torch.zeros_like(pts))
+        radius = rel.norm(dim=-1).amax(1).clamp_min(1e-6).view(B, 1, 1)
+        pos = rel / radius                                                      # [B, N, 3] in the unit sphere
+        idx = ops.knn(pos, pos, self.config.neighbors, queries_lengths=lengths, points_lengths=lengths).idx
+        return pos.transpose(1, 2).contiguous(), idx
