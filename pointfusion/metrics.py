@@ -210,8 +210,12 @@ class MetricAccumulator:
         Returns:
             The per-image metrics of this batch, as :func:`compute_metrics`.
         """
-        sums, n = _pixel_sums("MetricAccumulator.update", pred, gt, mask, min_depth=self.min_depth,
-                              max_depth=self.max_depth, gt_min=self.gt_min, strict=self.strict)
+        return self._update("MetricAccumulator.update", pred, gt, mask)
+
+    def _update(self, fn: str, pred: ArrayLike, gt: ArrayLike, mask: Optional[ArrayLike]) -> dict[str, Tensor]:
+        """:meth:`update`, with errors naming the public function ``fn`` that was called."""
+        sums, n = _pixel_sums(fn, pred, gt, mask, min_depth=self.min_depth, max_depth=self.max_depth,
+                              gt_min=self.gt_min, strict=self.strict)
         per_image = _metrics_from_sums(sums, n, self.units)
         nonempty = n > 0
         for k in METRIC_NAMES:
@@ -277,7 +281,7 @@ def nyu_metrics(pred: ArrayLike, gt: ArrayLike, mask: Optional[ArrayLike] = None
         ``mean_over_images()`` (averaging per-batch results is only equal to that for equal batch sizes).
     """
     acc = MetricAccumulator.nyu()
-    acc.update(pred, gt, mask)
+    acc._update("nyu_metrics", pred, gt, mask)
     return acc.mean_over_images()
 
 
@@ -304,5 +308,5 @@ def kitti_metrics(pred: ArrayLike, gt: ArrayLike, mask: Optional[ArrayLike] = No
         ``n_images``/``n_empty``. For a whole split use :meth:`MetricAccumulator.kitti`.
     """
     acc = MetricAccumulator.kitti(gt_min=gt_min)
-    acc.update(pred, gt, mask)
+    acc._update("kitti_metrics", pred, gt, mask)
     return acc.mean_over_images()
