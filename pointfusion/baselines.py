@@ -53,7 +53,8 @@ def _scipy(fn: str):
 
 def _to_numpy(fn: str, name: str, x: ArrayLike) -> np.ndarray:
     if isinstance(x, Tensor):
-        x = x.detach().cpu().numpy()
+        x = x.detach().cpu()
+        x = (x.to(torch.float64) if x.is_floating_point() else x).numpy()  # numpy has no bfloat16
     elif not isinstance(x, np.ndarray):
         raise ValueError(f"pointfusion.baselines.{fn}: {name} must be a numpy array or torch tensor, "
                          f"got {type(x).__name__}")

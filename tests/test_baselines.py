@@ -43,6 +43,7 @@ def test_output_kind_dtype_shape(name):
     t = BASELINES[name](torch.from_numpy(sparse))
     assert isinstance(t, torch.Tensor) and t.dtype == torch.float32 and t.shape == (H, W)
     np.testing.assert_array_equal(t.numpy(), out)
+    np.testing.assert_array_equal(BASELINES[name](torch.from_numpy(sparse).bfloat16()).numpy(), out)
 
 
 def test_linear_exact_on_a_plane_inside_the_hull():

@@ -92,7 +92,7 @@ def test_hand_case_interior_only():
                                   + 3 * normal_loss(pred, gt, mask).item(), rel=1e-12)
 
 
-# -------------------------------------------------------------------------------------- Hu's unmasked formula, full mask
+# ----------------------------------------------------------------------------- Hu's unmasked formula, full mask
 
 def test_full_mask_equals_hu_unmasked_formula():
     pred = torch.rand(2, 1, 7, 9, dtype=torch.float64) * 5 + 0.5
