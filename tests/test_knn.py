@@ -308,5 +308,6 @@ def test_knn_cuda_backward_deterministic():
     finally:
         torch.use_deterministic_algorithms(False)
     assert torch.equal(grads[0], grads[1])
-    ref = torch.autograd.grad(knn(q.detach().cpu().requires_grad_(), q.detach().cpu(), 16).dist.sum(), q)
-    assert ref is not None
+    q_cpu = q.detach().cpu().requires_grad_()
+    (ref,) = torch.autograd.grad(knn(q_cpu, q_cpu, 16).dist.sum(), q_cpu)
+    torch.testing.assert_close(grads[0].cpu(), ref, rtol=1e-4, atol=1e-5)
