@@ -1,0 +1,49 @@
+"""``pointfusion.data``: file formats, synthetic scenes, sparse point patterns and augmentation.
+
+Conventions (house style §4.4): camera-frame points are [N, 3] (batched: padded [B, N, 3] + ``lengths`` [B]),
+x right, y down, z forward, metres; pixel centres are at integer coordinates, so a point projects to
+``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` and lands in pixel ``(floor(u + 0.5), floor(v + 0.5))``. Depth maps are
+z (not ray length) in metres with 0 = invalid. Intrinsics are [3, 3] in pixels of the image they belong to.
+
+File readers return numpy arrays as stored; datasets and the synthetic generator return torch tensors
+(``rgb`` [3, H, W] float in [0, 1], ``depth`` [1, H, W], ``intrinsics`` [3, 3]). A corrupt or inconsistent file
+raises :class:`DataFormatError` (a ``ValueError``) naming the file and the problem. pillow and h5py are optional
+(``pip install pointfusion[io]``).
+"""
+from __future__ import annotations
+
+from ._common import DataFormatError
+from .augment import Augmentation, color_jitter, hflip, rotate, window_drop
+from .camera import (backproject, crop_intrinsics, depth_to_points, make_intrinsics, pixel_index, points_to_depth,
+                     project, scale_intrinsics)
+from .colmap import (CAMERA_MODELS, ColmapCamera, ColmapImage, ColmapModel, ColmapPoints3D, ColmapView,
+                     colmap_image_points, colmap_intrinsics, qvec_to_rotmat, read_colmap_model, rotmat_to_qvec,
+                     write_colmap_model)
+from .formats import (KITTI_DEPTH_SCALE, NYU_INTRINSICS, NYUv2H5, RGBDFolder, read_depth, read_intrinsics,
+                      read_kitti_depth, read_nyu_h5, read_rgb, write_depth_png, write_kitti_depth, write_nyu_h5,
+                      write_rgb)
+from .kitti import (KITTI_CROP, KittiDepthCompletion, decompose_projection, kitti_bottom_crop, kitti_camera,
+                    read_kitti_calib, read_velodyne_bin, velodyne_to_camera)
+from .ply import PlyPointCloud, read_ply, write_ply
+from .points import LIDAR_PRESETS, PATTERNS, lidar_points, sample_points, sfm_points, uniform_points
+from .synthetic import SPLIT_SEED_BASE, SyntheticDataset, SyntheticScenes
+
+__all__ = [
+    "DataFormatError",
+    # camera / points
+    "project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
+    "scale_intrinsics", "make_intrinsics",
+    "uniform_points", "sfm_points", "lidar_points", "sample_points", "PATTERNS", "LIDAR_PRESETS",
+    # synthetic
+    "SyntheticScenes", "SyntheticDataset", "SPLIT_SEED_BASE",
+    # augmentation
+    "Augmentation", "hflip", "rotate", "window_drop", "color_jitter",
+    # formats
+    "read_depth", "write_depth_png", "read_kitti_depth", "write_kitti_depth", "KITTI_DEPTH_SCALE", "read_rgb",
+    "write_rgb", "read_nyu_h5", "write_nyu_h5", "NYU_INTRINSICS", "read_intrinsics", "RGBDFolder", "NYUv2H5",
+    "read_kitti_calib", "decompose_projection", "kitti_camera", "read_velodyne_bin", "velodyne_to_camera",
+    "kitti_bottom_crop", "KITTI_CROP", "KittiDepthCompletion",
+    "read_colmap_model", "write_colmap_model", "colmap_image_points", "colmap_intrinsics", "qvec_to_rotmat",
+    "rotmat_to_qvec", "CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoints3D", "ColmapModel", "ColmapView",
+    "read_ply", "write_ply", "PlyPointCloud",
+]

@@ -1,0 +1,78 @@
+"""Shared helpers of ``pointfusion.data``: the format error type, atomic writes, optional imports."""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator, Union
+
+import numpy as np
+import torch
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+__all__ = ["DataFormatError", "atomic_write", "require", "as_numpy", "PathLike"]
+
+
+class DataFormatError(ValueError):
+    """A file is corrupt, truncated or inconsistent. The message names the file and what is wrong."""
+
+    def __init__(self, path: PathLike, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+def require(module: str, what: str):
+    """Import an optional dependency, or raise an ImportError that says how to get it.
+
+    Args:
+        module: module name, e.g. ``"PIL.Image"`` or ``"h5py"``.
+        what: the function that needs it, for the message.
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        package = {"PIL": "pillow"}.get(module.split(".")[0], module.split(".")[0])
+        raise ImportError(f"{what} needs the optional package '{package}': pip install pointfusion[io] "
+                          f"(or pip install {package})") from e
+
+
+@contextlib.contextmanager
+def atomic_write(path: PathLike, mode: str = "wb") -> Iterator:
+    """Open a temporary file beside ``path``; on success it replaces ``path`` in one step (``os.replace``).
+
+    A crash or an exception mid-write leaves any previous file untouched and no partial file behind.
+
+    Args:
+        path: the final file path. Its folder must exist.
+        mode: ``"wb"`` or ``"w"``.
+
+    Yields:
+        The open temporary file object.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def as_numpy(x, name: str, func: str) -> np.ndarray:
+    """A numpy view/copy of a tensor or array-like (CPU, detached), for the writers."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    try:
+        return np.asarray(x)
+    except Exception as e:  # noqa: BLE001 - re-raised with the argument's name
+        raise TypeError(f"{func}: {name} must be an array or tensor, got {type(x).__name__}") from e
