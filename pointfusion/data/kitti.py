@@ -243,7 +243,7 @@ class KittiDepthCompletion(torch.utils.data.Dataset):
 
     def _index_tree(self, raw_root: Path) -> None:
         for sparse in sorted(self.root.glob("*/proj_depth/velodyne_raw/image_0[23]/*.png")):
-            drive, cam = sparse.parents[2].name, sparse.parent.name
+            drive, cam = sparse.parents[3].name, sparse.parent.name
             date = drive[:10]
             rgb = raw_root / date / drive / cam / "data" / sparse.name
             calib = raw_root / date / "calib_cam_to_cam.txt"
