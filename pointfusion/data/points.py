@@ -299,13 +299,13 @@ def lidar_points(depth: Tensor, K: Tensor, *, beams: int = 64, vertical_fov: Tup
     flat = torch.where(inside, pix[..., 1] * W + pix[..., 0], torch.zeros_like(pix[..., 0]))
     dz = torch.gather(d.reshape(B, -1), 1, flat)
     ok = inside & torch.isfinite(dz) & (dz > 0) & (dz <= max_range)
-    if dropout > 0:
-        ok &= _rand(ok.shape, generator, dev) >= dropout
     # one point per pixel: keep the first ray (in beam, azimuth order) that lands on each pixel
     key = torch.where(ok, flat, torch.full_like(flat, H * W))
     first = torch.full((B, H * W + 1), key.shape[1], dtype=torch.long, device=dev)
     first.scatter_reduce_(1, key, torch.arange(key.shape[1], device=dev).expand_as(key), reduce="amin")
     ok &= torch.gather(first, 1, key) == torch.arange(key.shape[1], device=dev)[None]
+    if dropout > 0:  # after de-duplication, so that it removes that fraction of the points
+        ok &= _rand(ok.shape, generator, dev) >= dropout
     pts = _gather_points(d, Kb, flat, ok)
     pts, lengths = _compact(pts, ok)
     nmax = int(lengths.max()) if B else 0
