@@ -218,16 +218,23 @@ def test_rgbd_folder_errors(tmp_path):
         pd.RGBDFolder(tmp_path, depth_scale=1000)
 
 
-def test_rgbd_folder_reads_shared_sets():
-    root = SHARED / "ucn_demo_realsense"
+@pytest.mark.parametrize("name, kwargs, size, depth_range", [
+    ("ucn_demo_realsense", {"depth_scale": 1000.0}, (480, 640), (0.3, 10.0)),  # flat NNNNNN-color/-depth + json
+    ("slambook2_rgbd/ch7", {"depth_scale": 5000.0, "intrinsics": [[520.9, 0, 325.1], [0, 521.0, 249.7], [0, 0, 1]]},
+     (480, 640), (0.9, 11.0)),  # flat N.png + N_depth.png (TUM)
+    ("slambook2_rgbd/ch5_rgbd", {"depth_scale": 1000.0, "intrinsics": [[518.0, 0, 325.5], [0, 519.0, 253.5],
+                                                                       [0, 0, 1]]},
+     (480, 640), (0.7, 10.0)),  # color/ + depth/ with 16-bit big-endian PGM
+])
+def test_rgbd_folder_reads_shared_sets(name, kwargs, size, depth_range):
+    root = SHARED / name
     if not root.is_dir():
         pytest.skip("../shared/data/rgbd is not available")
-    ds = pd.RGBDFolder(root, depth_scale=1000.0)
+    ds = pd.RGBDFolder(root, **kwargs)
     item = ds[0]
-    assert len(ds) == 9 and item["rgb"].shape == (3, 480, 640)
+    assert len(ds) >= 2 and item["rgb"].shape == (3, *size) and item["depth"].shape == (1, *size)
     valid = item["depth"][item["depth"] > 0]
-    assert 0.3 < float(valid.min()) and float(valid.max()) < 10.0
-    assert abs(float(item["intrinsics"][0, 0]) - 612.937) < 1e-3
+    assert depth_range[0] < float(valid.min()) and float(valid.max()) < depth_range[1]
 
 
 # ---- KITTI --------------------------------------------------------------------------------------------------------

@@ -139,6 +139,11 @@ def test_dataset_maps_indices_to_disjoint_seeds():
         train[5]
     marked = SyntheticDataset(length=1, image_size=SIZE, transform=lambda s: {**s, "tag": 1})
     assert marked[0]["tag"] == 1
+    sizes = [(24, 32), (32, 24), (40, 56)]
+    mixed = SyntheticDataset(length=12, image_sizes=sizes)
+    seen = [tuple(mixed[i]["rgb"].shape[1:]) for i in range(12)]
+    assert set(seen) <= set(sizes) and len(set(seen)) > 1
+    assert seen == [tuple(mixed[i]["rgb"].shape[1:]) for i in range(12)]  # fixed by the seed
 
 
 def test_same_code_path_with_explicit_cpu_device():

@@ -265,8 +265,8 @@ class Augmentation:
         brightness, contrast, saturation: jitter factors drawn in [1 - x, 1 + x] (0 = off).
         hue: hue rotation drawn in [-hue, hue] turns (0 = off).
 
-    Call with a sample dict (single or batched, see the module docstring) and an optional CPU
-    ``torch.Generator``; returns the augmented dict. The transforms run in the order flip, rotation, window
+    Call with a sample dict (single or batched, see the module docstring) and an optional ``torch.Generator``;
+    returns the augmented dict. The transforms run in the order flip, rotation, window
     drop, colour jitter.
     """
 
@@ -290,7 +290,8 @@ class Augmentation:
         dev = sample["rgb"].device
 
         def rand(*shape) -> Tensor:
-            return torch.rand(shape, generator=generator).to(dev)
+            where = generator.device if generator is not None else dev
+            return torch.rand(shape, generator=generator, device=where).to(dev)
 
         out = hflip(sample, rand(B) < self.flip_p)
         if self.max_rotation > 0:

@@ -318,7 +318,8 @@ class RGBDFolder(torch.utils.data.Dataset):
 
     - sub-folders ``rgb/`` (or ``color/``, ``image/``, ``images/``) and ``depth/``, files paired by stem;
     - one flat folder with ``NNN-color.png`` + ``NNN-depth.png`` (``_color``/``_depth``, ``rgb``/``depth``
-      prefixes or suffixes are all recognised), paired by the stem without the affix.
+      prefixes or suffixes are all recognised; ``NNN.png`` + ``NNN_depth.png`` too), paired by the stem without
+      the affix.
 
     Intrinsics: ``intrinsics`` argument (a [3, 3] array or a file path), else the first of ``intrinsics.json``,
     ``intrinsics.txt``, ``camera.json``, ``camera_params.json``, ``K.txt`` in ``root`` (see
@@ -380,8 +381,9 @@ class RGBDFolder(torch.utils.data.Dataset):
             raise DataFormatError(self.root, f"has depth/ but no colour folder (one of {self._RGB_DIRS})")
         files = _list_images(self.root, None)
         depth = [p for p in files if re.search(r"depth", p.stem, re.IGNORECASE)]
-        rgb = [p for p in files if p not in depth and re.search(r"colou?r|rgb|image", p.stem, re.IGNORECASE)]
-        return rgb, depth
+        others = [p for p in files if p not in depth]
+        named = [p for p in others if re.search(r"colou?r|rgb|image", p.stem, re.IGNORECASE)]
+        return named or others, depth  # "1.png" + "1_depth.png" pairs too
 
     def _intrinsics(self, intrinsics) -> Tuple[np.ndarray, Optional[float]]:
         if intrinsics is not None and not isinstance(intrinsics, (str, Path)):

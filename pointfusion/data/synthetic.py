@@ -141,7 +141,8 @@ class SyntheticScenes:
         kind: ``"indoor"`` (rooms with furniture) or ``"outdoor"`` (street, for LiDAR patterns).
         image_size: (H, W) of every image of a render call.
         device: where to render (``"cpu"``, ``"cuda"``...); the code path is the same.
-        shadows: cast shadow rays toward every light (about 2x slower on the CPU).
+        shadows: cast shadows from the key (strongest) light; the other lights do not (each shadowing light
+            costs a second pass of ray-object intersections).
         fov_range: horizontal field of view in degrees, drawn uniformly per image.
         scale_range: global scene scale (multiplies every length), drawn log-uniformly per image. The outdoor
             kind uses its square root, as streets vary less.
@@ -255,15 +256,17 @@ class SyntheticScenes:
         scene["look"] = torch.cat([look[k] for k in _LOOK])
         return scene
 
-    def _pack(self, env: list, objects: list, mats_env: Tensor, g: torch.Generator, kinds_count) -> Tuple[Tensor,
-                                                                                                          Tensor]:
+    def _pack(self, env: list, objects: list, mats_env: Tensor, g: torch.Generator,
+              **material_kw) -> Tuple[Tensor, Tensor]:
+        """Geometry [P, _G] and materials [P, _M] of all slots: environment, then boxes, cylinders, spheres (each
+        type padded with inactive slots to its maximum count)."""
         nb, nc, ns = self.max_objects
         rows = list(env)
         for kind, n in ((_BOX, nb), (_CYL, nc), (_SPHERE, ns)):
             mine = [o for o in objects if int(o[0]) == kind][:n]
             rows += mine + [_geo(kind, (0, -1e3, 0), (1e-3, 1e-3, 1e-3), active=0.0)] * (n - len(mine))
         geo = torch.stack(rows)
-        mats = torch.cat([mats_env, _materials(g, nb + nc + ns, **kinds_count)])
+        mats = torch.cat([mats_env, _materials(g, nb + nc + ns, **material_kw)])
         return geo, mats
 
     def _sample_indoor(self, g: torch.Generator, s: float) -> Dict[str, Tensor]:
@@ -324,7 +327,7 @@ class SyntheticScenes:
             objects.append(_geo(_SPHERE, (x, y, z), (r, r, r)))
         objects = [o for o in objects if _clear_of(cam, o, 0.25 * s)]
         mats_env = _materials(g, 6, value=(0.2, 0.95), freq=(0.3, 3.0), shiny_p=0.1)
-        geo, mats = self._pack(env, objects, mats_env, g, {})
+        geo, mats = self._pack(env, objects, mats_env, g)
         n_lights = _ui(g, 1, 3)
         # rows: type (0 off, 1 point, 2 directional), position or direction (3), rgb intensity (3), range
         lights = torch.zeros(4, 8, dtype=torch.float64)
@@ -390,7 +393,7 @@ class SyntheticScenes:
         mats_env = torch.cat([_materials(g, 1, value=(0.15, 0.5), sat=(0, 0.2), freq=(0.5, 3.0), shiny_p=0.0),
                               _materials(g, 1, value=(0.2, 0.7), freq=(0.02, 0.2), shiny_p=0.0)])
         mats_env[:, 0] = torch.tensor([3.0, 3.0]) if torch.rand(1, generator=g) < 0.7 else mats_env[:, 0]
-        geo, mats = self._pack(env, objects, mats_env, g, {"freq": (0.3, 4.0), "shiny_p": 0.2})
+        geo, mats = self._pack(env, objects, mats_env, g, freq=(0.3, 4.0), shiny_p=0.2)
         lights = torch.zeros(4, 8, dtype=torch.float64)
         el, az = math.radians(float(_u(g, 15, 75))), float(_u(g, -math.pi, math.pi))
         lights[0, 0] = 2
@@ -794,6 +797,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
         length: number of items (an "epoch").
         split: ``"train"``, ``"val"`` or ``"test"``.
         transform: optional callable applied to each item dict (e.g. augmentation and point sampling).
+        image_sizes: optional list of (H, W); each item then gets one of them, chosen by its seed (random image
+            sizes; batch such items with ``batch_size=1`` or a collate function that crops, as they differ).
         **scene_kwargs: forwarded to :class:`SyntheticScenes` when ``scenes`` is None.
 
     Items: the dict of :meth:`SyntheticScenes.render` for one image, without the batch dimension (``rgb``
@@ -801,14 +806,20 @@ class SyntheticDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, scenes: Optional[SyntheticScenes] = None, *, length: int = 60000, split: str = "train",
-                 transform=None, **scene_kwargs):
+                 transform=None, image_sizes: Optional[Sequence[Tuple[int, int]]] = None, **scene_kwargs):
         if split not in SPLIT_SEED_BASE:
             raise ValueError(f"SyntheticDataset: split must be one of {list(SPLIT_SEED_BASE)}, got {split!r}")
         if length < 0 or length >= (1 << 40):
             raise ValueError(f"SyntheticDataset: length must be in [0, 2^40), got {length}")
-        if scenes is not None and scene_kwargs:
-            raise ValueError("SyntheticDataset: give scenes or scene keyword arguments, not both")
-        self.scenes = scenes if scenes is not None else SyntheticScenes(**scene_kwargs)
+        if scenes is not None and (scene_kwargs or image_sizes):
+            raise ValueError("SyntheticDataset: give scenes or scene keyword arguments / image_sizes, not both")
+        if image_sizes is not None:
+            if not image_sizes or "image_size" in scene_kwargs:
+                raise ValueError("SyntheticDataset: image_sizes must be a non-empty list and replaces image_size")
+            self.sized = [SyntheticScenes(image_size=tuple(hw), **scene_kwargs) for hw in image_sizes]
+        else:
+            self.sized = [scenes if scenes is not None else SyntheticScenes(**scene_kwargs)]
+        self.scenes = self.sized[0]
         self.length, self.split, self.transform = int(length), split, transform
 
     def __len__(self) -> int:
@@ -821,5 +832,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
         return SPLIT_SEED_BASE[self.split] + int(i)
 
     def __getitem__(self, i: int) -> Dict[str, Tensor]:
-        out = {k: v[0] for k, v in self.scenes.render([self.seed(i)]).items()}
+        seed = self.seed(i)
+        scenes = self.sized[0] if len(self.sized) == 1 else self.sized[
+            int(torch.randint(len(self.sized), (1,), generator=torch.Generator().manual_seed(seed ^ 0x5EED)))]
+        out = {k: v[0] for k, v in scenes.render([seed]).items()}
         return self.transform(out) if self.transform is not None else out
