@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from pointfusion.data import (SyntheticScenes, backproject, depth_to_points, lidar_points, make_intrinsics,
+from pointfusion.data import (SyntheticScenes, backproject, collate, depth_to_points, lidar_points, make_intrinsics, pad_points,
                               pixel_index, points_to_depth, project, sample_points, scale_intrinsics, sfm_points,
                               uniform_points)
 
@@ -213,3 +213,17 @@ def test_sample_points_dispatch(frames, street):
         sample_points("sfm", d, K, 10)
     with pytest.raises(ValueError, match=r"depth must be \[H, W\]"):
         uniform_points(torch.ones(2, 2, 3, 3), K[0], 3)
+
+
+def test_pad_points_and_collate():
+    a, b = torch.rand(3, 3), torch.rand(5, 3)
+    pts, lengths = pad_points([a, b])
+    assert pts.shape == (2, 5, 3) and lengths.tolist() == [3, 5] and (pts[0, 3:] == 0).all()
+    assert pad_points([a], n=8)[0].shape == (1, 8, 3)
+    with pytest.raises(ValueError, match="more than n"):
+        pad_points([b], n=4)
+    batch = collate([{"rgb": torch.zeros(3, 4, 4), "points": a, "name": "x"},
+                     {"rgb": torch.ones(3, 4, 4), "points": b, "name": "y"}])
+    assert batch["rgb"].shape == (2, 3, 4, 4) and batch["lengths"].tolist() == [3, 5] and batch["name"] == ["x", "y"]
+    with pytest.raises(ValueError, match="different shapes"):
+        collate([{"rgb": torch.zeros(3, 4, 4)}, {"rgb": torch.zeros(3, 5, 4)}])

@@ -146,6 +146,24 @@ def test_dataset_maps_indices_to_disjoint_seeds():
     assert seen == [tuple(mixed[i]["rgb"].shape[1:]) for i in range(12)]  # fixed by the seed
 
 
+def test_photo_textures_change_only_some_surfaces(tmp_path):
+    import numpy as np
+
+    stripes = np.zeros((64, 80, 3), np.uint8)
+    stripes[..., 0], stripes[::8] = 255, 0
+    plain = SyntheticScenes("indoor", SIZE).render(list(range(6)))
+    photo = SyntheticScenes("indoor", SIZE, photo_textures=[stripes]).render(list(range(6)))
+    assert torch.equal(plain["depth_exact"], photo["depth_exact"])  # same scenes, geometry untouched
+    changed = [(plain["rgb"][i] - photo["rgb"][i]).abs().amax(0) > 0.05 for i in range(6)]
+    assert any(c.any() for c in changed) and not all(c.all() for c in changed)
+    pil = pytest.importorskip("PIL.Image")
+    pil.fromarray(stripes).save(tmp_path / "a.png")
+    assert SyntheticScenes("indoor", SIZE, photo_textures=tmp_path).n_photos == 1
+    assert SyntheticScenes("indoor", SIZE, photo_textures="auto").render([0])["rgb"].shape == (1, 3, *SIZE)
+    with pytest.raises(ValueError, match="photo texture must be"):
+        SyntheticScenes("indoor", SIZE, photo_textures=[np.zeros((4, 4, 5))])
+
+
 def test_same_code_path_with_explicit_cpu_device():
     a = SyntheticScenes("outdoor", SIZE, device=torch.device("cpu")).render([2])
     b = SyntheticScenes("outdoor", SIZE, device="cpu").render([2])

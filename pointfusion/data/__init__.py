@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from ._common import DataFormatError
 from .augment import Augmentation, color_jitter, hflip, rotate, window_drop
+from .collate import collate, pad_points
 from .camera import (backproject, crop_intrinsics, depth_to_points, make_intrinsics, pixel_index, points_to_depth,
                      project, scale_intrinsics)
 from .colmap import (CAMERA_MODELS, ColmapCamera, ColmapImage, ColmapModel, ColmapPoints3D, ColmapView,
@@ -34,6 +35,7 @@ __all__ = [
     "project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
     "scale_intrinsics", "make_intrinsics",
     "uniform_points", "sfm_points", "lidar_points", "sample_points", "PATTERNS", "LIDAR_PRESETS",
+    "pad_points", "collate",
     # synthetic
     "SyntheticScenes", "SyntheticDataset", "SPLIT_SEED_BASE",
     # augmentation

@@ -8,8 +8,8 @@ Two kinds of scene:
   background wall around the camera and a sky (no depth), lit by a sun and a sky ambient. For LiDAR patterns.
 
 Everything is randomised per image from its seed: room size, global scene scale, object count, placement, sizes
-and materials (procedural textures: plain, checker, stripes, value noise, gradient, marble, tiles; per-object
-colours; some surfaces shiny), lights, camera height, pitch, roll and yaw, intrinsics (field of view, aspect,
+and materials (procedural textures: plain, checker, stripes, value noise, gradient, marble, tiles, optionally
+photos; per-object colours; some surfaces shiny), lights, camera height, pitch, roll and yaw, intrinsics (field of view, aspect,
 principal point), exposure, white balance, blur and image noise. Depth is the exact z of the first hit, then a
 sensor model adds noise that grows with z and holes at depth edges, on dark, shiny and grazing surfaces and beyond
 the range: ``depth`` is what an RGB-D sensor's ground truth looks like, ``depth_exact`` the analytic map.
@@ -27,6 +27,7 @@ frame of house style §4.4 (x right, y down, z forward; pixel centres at integer
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple, Union
 
 import torch
@@ -43,11 +44,14 @@ _EPS = 1e-4
 # geometry types of a slot
 _PLANE, _BOX, _CYL, _SPHERE, _INNER_CYL = 0, 1, 2, 3, 4
 # texture patterns
-_N_PATTERNS = 7  # plain, checker, stripes, noise, gradient, marble, tiles
+_N_PATTERNS = 7  # plain, checker, stripes, noise, gradient, marble, tiles; then _PHOTO
+_PHOTO = 7  # a photo texture (when the scenes have photos; value noise otherwise)
+_PHOTO_SIZE = 256  # photos are square-cropped and resized to this side
 # per-slot geometry row: type, centre(3), half-size(3), yaw, normal(3) (planes only), active
 _G = 12
-# per-slot material row: pattern, colour A(3), colour B(3), frequency, angle, specular, shininess, noise amplitude
-_M = 12
+# per-slot material row: pattern, colour A(3), colour B(3), frequency, angle, specular, shininess, noise amplitude,
+# photo selector in [0, 1)
+_M = 13
 # per-image camera/sensor parameters ("look" vector); _L[name] is the column of a scalar
 _LOOK = ("exposure", "white_balance", "blur", "image_noise", "z_noise_a", "z_noise_b", "edge_threshold",
          "edge_dilation", "edge_hole_p", "dark_threshold", "grazing_cos", "speckle_p", "max_range")
@@ -82,7 +86,7 @@ def _materials(g: torch.Generator, n: int, *, value=(0.05, 0.95), sat=(0.0, 0.8)
     h2 = torch.where(torch.rand(n, generator=g) < 0.5, (h + _u(g, -0.1, 0.1, n)) % 1.0,
                      torch.rand(n, generator=g, dtype=torch.float64))
     col_b = _hsv(h2, (s * _u(g, 0.3, 1.5, n)).clamp(0, 1), (v * _u(g, 0.3, 1.6, n)).clamp(0.02, 1))
-    pattern = torch.randint(0, _N_PATTERNS, (n,), generator=g).double()
+    pattern = torch.randint(0, _N_PATTERNS + 1, (n,), generator=g).double()  # the same draws with or without photos
     fr = torch.exp(_u(g, math.log(freq[0]), math.log(freq[1]), n))
     angle = _u(g, 0, math.pi, n)
     shiny = (torch.rand(n, generator=g) < shiny_p).double()
@@ -90,7 +94,7 @@ def _materials(g: torch.Generator, n: int, *, value=(0.05, 0.95), sat=(0.0, 0.8)
     shininess = _u(g, 8, 80, n)
     noise_amp = _u(g, 0.0, 0.25, n)
     return torch.cat([pattern[:, None], col_a, col_b, fr[:, None], angle[:, None], spec[:, None],
-                      shininess[:, None], noise_amp[:, None]], 1)
+                      shininess[:, None], noise_amp[:, None], torch.rand(n, 1, generator=g, dtype=torch.float64)], 1)
 
 
 def _geo(kind: int, centre, half, yaw=0.0, normal=(0.0, 0.0, 0.0), active=1.0) -> Tensor:
@@ -134,6 +138,66 @@ def _clear_of(cam: Tensor, geo: Tensor, margin: float) -> bool:
     return bool(torch.linalg.norm(rel) - h[0] > margin)
 
 
+def _shipped_photos() -> list:
+    """Photos that installed packages ship (none is required): matplotlib's sample data, skimage.data."""
+    found = []
+    try:
+        import matplotlib
+
+        folder = Path(matplotlib.get_data_path()) / "sample_data"
+        found += [folder / n for n in ("grace_hopper.jpg", "Minduka_Present_Blue_Pack.png") if (folder / n).is_file()]
+    except ImportError:
+        pass
+    try:
+        import skimage.data as sd
+
+        for name in ("astronaut", "coffee", "chelsea", "rocket", "brick", "grass", "gravel", "camera", "text"):
+            try:
+                found.append(getattr(sd, name)())
+            except Exception:  # noqa: BLE001 - an image that would need a download, or a removed one: skip it
+                continue
+    except ImportError:
+        pass
+    return found
+
+
+def _load_photos(spec) -> list:
+    """Photos as float [3, S, S] tensors in [0, 1] (sRGB), square-cropped and resized to _PHOTO_SIZE."""
+    if spec is False or spec is None:
+        return []
+    if isinstance(spec, str) and spec == "auto":
+        items = _shipped_photos()
+    elif isinstance(spec, (str, Path)):
+        folder = Path(spec)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"SyntheticScenes: photo_textures folder not found: {folder}")
+        items = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif"))
+        if not items:
+            raise ValueError(f"SyntheticScenes: photo_textures folder {folder} holds no images")
+    else:
+        items = list(spec)
+    out = []
+    for item in items:
+        if isinstance(item, (str, Path)):
+            from .formats import read_rgb
+
+            item = read_rgb(item)
+        t = torch.as_tensor(item)
+        if t.dim() == 2:
+            t = t[..., None].expand(-1, -1, 3)
+        if t.dim() == 3 and t.shape[-1] in (3, 4) and t.shape[0] not in (3, 4):
+            t = t[..., :3].permute(2, 0, 1)
+        if t.dim() != 3 or t.shape[0] != 3:
+            raise ValueError(f"SyntheticScenes: a photo texture must be [H, W, 3] or [3, H, W], got {list(t.shape)}")
+        t = t.float() / 255.0 if not t.is_floating_point() else t.float()
+        side = min(t.shape[1:])
+        top, left = (t.shape[1] - side) // 2, (t.shape[2] - side) // 2
+        sq = t[:, top:top + side, left:left + side][None]
+        out.append(F.interpolate(sq, size=(_PHOTO_SIZE, _PHOTO_SIZE), mode="bilinear", antialias=True,
+                                 align_corners=False)[0].clamp(0, 1))
+    return out
+
+
 class SyntheticScenes:
     """Renders batches of random scenes with exact depth.
 
@@ -150,6 +214,12 @@ class SyntheticScenes:
         holes: make holes (depth 0) at depth edges, on dark, shiny and grazing surfaces, at random pixels and
             beyond a random maximum range.
         max_objects: (boxes, cylinders, spheres) slots per image; fewer are active in most images.
+        photo_textures: False (procedural textures only), ``"auto"`` (also the photos that installed packages
+            ship: matplotlib's sample data, scikit-image's ``skimage.data``), a folder of images, or a list of
+            images (paths, uint8 [H, W, 3] arrays, float [3, H, W] tensors). About one surface in eight gets a
+            photo (tinted by its colour); with no photos those surfaces get value noise. The scene geometry and
+            all other materials are the same either way, but a seed's image depends on the photos available,
+            hence the default off.
 
     Speed, measured on 2 shared CPU cores (torch 2.13, float32, 228x304, batch 8): about 20 frames/s indoor and
     about 18 frames/s outdoor with shadows; about 30 without (see the report in the data branch).
@@ -164,7 +234,8 @@ class SyntheticScenes:
     def __init__(self, kind: str = "indoor", image_size: Tuple[int, int] = (228, 304), *,
                  device: Union[str, torch.device] = "cpu", shadows: bool = True,
                  fov_range: Tuple[float, float] = (45.0, 85.0), scale_range: Tuple[float, float] = (0.6, 1.6),
-                 sensor_noise: bool = True, holes: bool = True, max_objects: Optional[Tuple[int, int, int]] = None):
+                 sensor_noise: bool = True, holes: bool = True, max_objects: Optional[Tuple[int, int, int]] = None,
+                 photo_textures=False):
         if kind not in ("indoor", "outdoor"):
             raise ValueError(f"SyntheticScenes: kind must be 'indoor' or 'outdoor', got {kind!r}")
         H, W = (int(image_size[0]), int(image_size[1]))
@@ -181,6 +252,9 @@ class SyntheticScenes:
             (8, 3, 3) if kind == "indoor" else (18, 6, 4))
         if len(self.max_objects) != 3 or min(self.max_objects) < 0:
             raise ValueError(f"SyntheticScenes: max_objects must be 3 counts >= 0, got {max_objects}")
+        photos = _load_photos(photo_textures)
+        self.n_photos = len(photos)
+        self._atlas = torch.cat(photos, -1).to(self.device) if photos else None
 
     # ---- public API -----------------------------------------------------------------------------------------
     def render(self, seeds: Union[int, Sequence[int], Tensor, None] = None, *,
@@ -466,7 +540,7 @@ class SyntheticScenes:
         normal, uv = self._surface(pos, torch.gather(geo, 1, slot[..., None].expand(-1, -1, _G)))
         normal = torch.where((normal * d).sum(-1, keepdim=True) > 0, -normal, normal)  # face the camera
         mats = torch.gather(p["mats"], 1, slot[..., None].expand(-1, -1, _M))
-        albedo, spec, shininess = self._texture(uv, mats, slot, seeds)
+        albedo, spec, shininess = self._texture(uv, mats, slot, seeds, self._atlas)
 
         view = -F.normalize(d, dim=-1)
         radiance = albedo * p["ambient"][:, None, :]
@@ -622,9 +696,15 @@ class SyntheticScenes:
         return F.normalize(normal, dim=-1), uv
 
     @staticmethod
-    def _texture(uv: Tensor, m: Tensor, idx: Tensor, seeds: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
-        """Albedo [B, R, 3] (linear), specular strength [B, R] and exponent [B, R] from the slot materials."""
+    def _texture(uv: Tensor, m: Tensor, idx: Tensor, seeds: Tensor,
+                 atlas: Optional[Tensor]) -> Tuple[Tensor, Tensor, Tensor]:
+        """Albedo [B, R, 3] (linear), specular strength [B, R] and exponent [B, R] from the slot materials.
+
+        ``atlas`` [3, S, T S] holds T photos side by side (or None: photo slots get value noise instead).
+        """
         pattern = m[..., 0].round().long()
+        photo_slot = pattern == _PHOTO
+        pattern = torch.where(photo_slot, torch.full_like(pattern, 3), pattern)
         col_a, col_b = m[..., 1:4], m[..., 4:7]
         freq, ang = m[..., 7:8], m[..., 8]
         rot = torch.stack([torch.cos(ang) * uv[..., 0] - torch.sin(ang) * uv[..., 1],
@@ -642,6 +722,17 @@ class SyntheticScenes:
         w = torch.gather(mix, -1, pattern[..., None].clamp(0, _N_PATTERNS - 1))
         col = col_a + (col_b - col_a) * w
         fine = _fbm(rot * 8.0 + 3.7, salt + 5.0, octaves=1) - 0.5
+        if atlas is not None and bool(photo_slot.any()):
+            T = atlas.shape[-1] // atlas.shape[-2]
+            which = (m[..., 12] * T).floor().clamp(0, T - 1)
+            # one photo per 4 pattern periods; stay half a texel inside each photo so neighbours never bleed in
+            half = 0.5 / atlas.shape[-2]
+            fu = torch.frac(torch.frac(rot[..., 0] / 4) + 1).clamp(half, 1 - half)
+            fv = torch.frac(torch.frac(rot[..., 1] / 4) + 1).clamp(half, 1 - half)
+            grid = torch.stack([(which + fu) / T * 2 - 1, fv * 2 - 1], -1).reshape(1, -1, 1, 2)
+            photo = F.grid_sample(atlas[None].to(uv.dtype), grid, align_corners=False)[0, :, :, 0].T
+            tint = 0.75 + 0.25 * col_a / col_a.amax(-1, keepdim=True).clamp_min(1e-3)
+            col = torch.where(photo_slot[..., None], photo.reshape(col.shape) * tint, col)
         col = (col * (1.0 + m[..., 11:12] * 2.0 * fine[..., None])).clamp(0, 1)
         return col ** 2.2, m[..., 9], m[..., 10]
 
@@ -681,13 +772,18 @@ class SyntheticScenes:
         if not self.holes:
             return out
         keep = valid & (z <= col["max_range"])
-        # depth edges: relative jump to any 3x3 neighbour above a threshold, dilated by 0-2 px
-        zp = F.pad(z, (1, 1, 1, 1), mode="replicate")
-        jump = torch.zeros_like(z)
-        for dy in range(3):
-            for dx in range(3):
-                jump = torch.maximum(jump, (zp[..., dy:dy + H, dx:dx + W] - z).abs())
-        edge = (jump / z.clamp_min(1e-3)) > col["edge_threshold"]
+        # depth edges (discontinuities): inverse depth is affine in (u, v) on a plane, so its second difference
+        # (along rows, columns and both diagonals) is 0 on slanted planes at any resolution; requiring a large
+        # jump to a neighbour as well leaves creases (room corners), where real sensors do fine, alone
+        w = torch.where(valid, 1.0 / z.clamp_min(1e-3), torch.zeros_like(z))
+        wp = F.pad(w, (1, 1, 1, 1), mode="replicate")
+        curv, jump = torch.zeros_like(z), torch.zeros_like(z)
+        for (ay, ax), (by, bx) in (((0, 1), (2, 1)), ((1, 0), (1, 2)), ((0, 0), (2, 2)), ((0, 2), (2, 0))):
+            a, b = wp[..., ay:ay + H, ax:ax + W], wp[..., by:by + H, bx:bx + W]
+            curv = torch.maximum(curv, (a + b - 2 * w).abs())
+            jump = torch.maximum(jump, torch.maximum((a - w).abs(), (b - w).abs()))
+        thr = col["edge_threshold"] * w
+        edge = valid & (curv > thr) & (jump > 2 * thr)
         for b in range(B):
             k = int(look[b, _L["edge_dilation"]])
             if k > 0:
