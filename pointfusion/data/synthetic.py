@@ -19,7 +19,7 @@ the same on every device and in every batch composition; the per-pixel noise com
 rendering device seeded from the image seed, so it is reproducible per device (CPU and CUDA draw different noise).
 The code path is the same on CPU and GPU (pure torch ops; ``device`` argument).
 
-Speed (measured): see :class:`SyntheticScenes`.
+Speed (measured on the CPU): see :class:`SyntheticScenes`.
 
 World frame used internally: x, z horizontal, y up, floor/ground at y = 0, metres. Outputs are in the camera
 frame of house style §4.4 (x right, y down, z forward; pixel centres at integer coordinates).
@@ -221,8 +221,12 @@ class SyntheticScenes:
             all other materials are the same either way, but a seed's image depends on the photos available,
             hence the default off.
 
-    Speed, measured on 2 shared CPU cores (torch 2.13, float32, 228x304, batch 8): about 20 frames/s indoor and
-    about 18 frames/s outdoor with shadows; about 30 without (see the report in the data branch).
+    Speed at 228x304, batch 8, float32, torch 2.13 on the project's 2-core CPU machine, one torch thread, measured
+    as CPU time per frame while other jobs shared the cores (``benchmarks/bench_data.py`` measures wall clock):
+    indoor 0.16 s with shadows / 0.14 s without (about 6-7 frames/s per thread), outdoor 0.24 s / 0.13 s (about
+    4 / 7.5 frames/s per thread); wall clock on the busy machine was 2.5-4.5 frames/s. Most of the time is the
+    ray-object intersections (memory-bound elementwise passes); ``torch.compile`` of the box test alone made it
+    10x faster in a trial, at 40 s of compile time, so it is not used by default. Not yet measured on a GPU.
 
     Example:
         >>> scenes = SyntheticScenes("indoor", (228, 304))
@@ -357,39 +361,39 @@ class SyntheticScenes:
             yaw = float(_u(g, -math.pi, math.pi))
         R = _rot(yaw, math.radians(float(_u(g, -35, 10))), math.radians(float(_u(g, -4, 4))))
         forward = torch.tensor([-math.sin(yaw), 0.0, -math.cos(yaw)], dtype=torch.float64)
-        side = torch.tensor([math.cos(yaw), 0.0, -math.sin(yaw)], dtype=torch.float64)
+        rightward = torch.tensor([math.cos(yaw), 0.0, -math.sin(yaw)], dtype=torch.float64)
 
         def spot() -> Tuple[float, float]:
             """A floor position: half the time in front of the camera (so furniture is seen), else anywhere."""
             if torch.rand(1, generator=g) < 0.5:
-                q = cam + forward * float(_u(g, 0.8, 4.0)) * s + side * float(_u(g, -1.5, 1.5)) * s
+                q = cam + forward * float(_u(g, 0.8, 4.0)) * s + rightward * float(_u(g, -1.5, 1.5)) * s
                 return float(q[0].clamp(0, Lx)), float(q[2].clamp(0, Lz))
             return float(_u(g, 0, Lx)), float(_u(g, 0, Lz))
 
         env = []  # the six room faces; slot 2a + (d_a > 0) is the face hit by rays going - / + along axis a
         size = (Lx, Ly, Lz)
         for a in range(3):
-            for side in (0, 1):
+            for upper in (0, 1):
                 n = [0.0, 0.0, 0.0]
-                n[a] = 1.0 if side == 0 else -1.0  # inward normals
+                n[a] = 1.0 if upper == 0 else -1.0  # inward normals
                 c = [Lx / 2, Ly / 2, Lz / 2]
-                c[a] = 0.0 if side == 0 else size[a]
+                c[a] = 0.0 if upper == 0 else size[a]
                 env.append(_geo(_PLANE, c, (0, 0, 0), normal=n))
         nb, nc, ns = self.max_objects
         objects = []
         for _ in range(_ui(g, min(2, nb), nb)):
             hx, hz = float(_u(g, 0.15, 0.8)) * s, float(_u(g, 0.15, 0.8)) * s
             hy = float(_u(g, 0.15, 0.9)) * s
-            yaw = 0.0 if torch.rand(1, generator=g) < 0.6 else float(_u(g, 0, math.pi))
+            box_yaw = 0.0 if torch.rand(1, generator=g) < 0.6 else float(_u(g, 0, math.pi))
             x, z = spot()
             if torch.rand(1, generator=g) < 0.3:  # against a wall, as much furniture
                 if torch.rand(1, generator=g) < 0.5:
                     x = hx if x < Lx / 2 else Lx - hx
                 else:
                     z = hz if z < Lz / 2 else Lz - hz
-                yaw = 0.0
+                box_yaw = 0.0
             y0 = 0.0 if torch.rand(1, generator=g) < 0.85 else float(_u(g, 0.3, 1.2)) * s  # shelves
-            objects.append(_geo(_BOX, (x, y0 + hy, z), (hx, hy, hz), yaw=yaw))
+            objects.append(_geo(_BOX, (x, y0 + hy, z), (hx, hy, hz), yaw=box_yaw))
         for _ in range(_ui(g, 0, nc)):
             r, hh = float(_u(g, 0.05, 0.4)) * s, float(_u(g, 0.15, 1.0)) * s
             x, z = spot()
