@@ -386,6 +386,15 @@ def test_kitti_depth_completion_selection_layout(tmp_path):
     (tmp_path / "velodyne_raw" / (stem.format("velodyne_raw") + ".png")).unlink()
     with pytest.raises(DataFormatError, match="sparse file"):
         pd.KittiDepthCompletion(tmp_path)
+    # the anonymous test set: equal names in every folder, no ground truth
+    anon = tmp_path / "anon"
+    for sub in ("image", "velodyne_raw", "intrinsics"):
+        (anon / sub).mkdir(parents=True)
+    PIL.fromarray(np.zeros((8, 10, 3), np.uint8)).save(anon / "image" / "0000000000.png")
+    pd.write_kitti_depth(anon / "velodyne_raw" / "0000000000.png", sp)
+    (anon / "intrinsics" / "0000000000.txt").write_text("100 0 4.5 0 100 3.5 0 0 1")
+    item = pd.KittiDepthCompletion(anon)[0]
+    assert "depth" not in item and item["points"].shape == (1, 3)
 
 
 # ---- COLMAP -------------------------------------------------------------------------------------------------------
@@ -451,6 +460,7 @@ def test_colmap_round_trip_and_known_projection(tmp_path, binary):
         obs = back.images[iid].xys[:4]
         np.testing.assert_array_equal(pd.pixel_index(uv).numpy(), np.floor(obs).astype(np.int64))
     assert pd.colmap_image_points(back, "img_9.jpg").name == "img_9.jpg"
+    assert pd.colmap_image_points(back, np.int64(9)).name == "img_9.jpg"
     assert len(pd.colmap_image_points(back, 7, max_error=0.6).points) == 2
 
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 from ._common import DataFormatError
 from .augment import Augmentation, color_jitter, hflip, rotate, window_drop
-from .collate import collate, pad_points
 from .camera import (backproject, crop_intrinsics, depth_to_points, make_intrinsics, pixel_index, points_to_depth,
                      project, scale_intrinsics)
+from .collate import collate, pad_points
 from .colmap import (CAMERA_MODELS, ColmapCamera, ColmapImage, ColmapModel, ColmapPoints3D, ColmapView,
                      colmap_image_points, colmap_intrinsics, qvec_to_rotmat, read_colmap_model, rotmat_to_qvec,
                      write_colmap_model)

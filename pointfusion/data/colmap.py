@@ -17,6 +17,7 @@ the distorted image's content.)
 from __future__ import annotations
 
 import io
+import numbers
 import re
 import struct
 from dataclasses import dataclass, field
@@ -534,8 +535,12 @@ def colmap_image_points(model: ColmapModel, image: Union[int, str, ColmapImage],
         coordinates in the project's convention, the [3, 3] intrinsics (``c - 0.5``) and the image size. Each
         point appears once even if observed twice; points behind the camera (z <= 0) are dropped.
     """
-    im = image if isinstance(image, ColmapImage) else model.images.get(image) if isinstance(image, int) \
-        else model.image_by_name(image)
+    if isinstance(image, ColmapImage):
+        im = image
+    elif isinstance(image, numbers.Integral):
+        im = model.images.get(int(image))
+    else:
+        im = model.image_by_name(image)
     if im is None:
         raise KeyError(f"colmap_image_points: no image with id {image} (ids: {sorted(model.images)[:10]})")
     if im.camera_id not in model.cameras:

@@ -192,7 +192,8 @@ class KittiDepthCompletion(torch.utils.data.Dataset):
 
     - **Selection layout** (``val_selection_cropped``, ``test_depth_completion_anonymous``): ``root`` holds
       ``image/``, ``velodyne_raw/``, ``intrinsics/`` (9 numbers, 3x3 row-major) and, for the validation set,
-      ``groundtruth_depth/``; files are paired by replacing ``_image_`` in the name.
+      ``groundtruth_depth/``; files are paired by replacing ``_image_`` in the name (or by equal names, as in the
+      anonymous test set).
     - **Tree layout** (``train``, ``val``): ``root`` holds ``<drive>/proj_depth/{velodyne_raw,groundtruth}/
       image_0{2,3}/<id>.png``; the RGB comes from KITTI raw (``raw_root/<date>/<drive>/image_0X/data/<id>.png``)
       and the intrinsics from ``raw_root/<date>/calib_cam_to_cam.txt`` (``P_rect_0X``). With ``crop`` the frames
@@ -228,13 +229,15 @@ class KittiDepthCompletion(torch.utils.data.Dataset):
 
     def _index_selection(self) -> None:
         for img in sorted((self.root / "image").glob("*.png")):
-            if "_image_" not in img.name:
-                raise DataFormatError(img, "selection-layout names must contain '_image_' "
-                                           "(e.g. 2011_09_26_drive_0002_sync_image_0000000005_image_02.png)")
-            item = {"name": img.stem, "rgb": img,
-                    "sparse": self.root / "velodyne_raw" / img.name.replace("_image_", "_velodyne_raw_", 1),
+            def partner(folder: str) -> Path:
+                # val_selection_cropped: ..._sync_image_0000000005_image_02.png -> ..._sync_<folder>_...;
+                # test_depth_completion_anonymous: the same 0000000000.png in every folder
+                name = img.name.replace("_image_", f"_{folder}_", 1) if "_image_" in img.name else img.name
+                return self.root / folder / name
+
+            item = {"name": img.stem, "rgb": img, "sparse": partner("velodyne_raw"),
                     "K": self.root / "intrinsics" / (img.stem + ".txt"), "crop": None}
-            gt = self.root / "groundtruth_depth" / img.name.replace("_image_", "_groundtruth_depth_", 1)
+            gt = partner("groundtruth_depth")
             item["gt"] = gt if gt.is_file() else None
             for key in ("sparse", "K"):
                 if not item[key].is_file():
