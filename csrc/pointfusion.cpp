@@ -7,4 +7,14 @@ TORCH_LIBRARY(pointfusion, m) {
   // kNN over padded, variable-length clouds; see include/pointfusion/ops.h.
   m.def("knn(Tensor queries, Tensor points, Tensor? queries_lengths, Tensor? points_lengths, int k)"
         " -> (Tensor dist, Tensor idx)");
+  // Points <-> image grid (projection, sparse depth, scatter, gather); see include/pointfusion/ops.h.
+  m.def("project_points(Tensor points, Tensor intrinsics, Tensor? extrinsics, Tensor? lengths, SymInt height,"
+        " SymInt width) -> (Tensor pix, Tensor uv, Tensor depth)");
+  m.def("sparse_depth(Tensor pix, Tensor depth, SymInt height, SymInt width, str reduce)"
+        " -> (Tensor depth_map, Tensor mask)");
+  m.def("scatter_to_image(Tensor features, Tensor pix, SymInt height, SymInt width, str reduce) -> Tensor");
+  m.def("_scatter_to_image_backward(Tensor grad_out, Tensor pix, Tensor? features, Tensor? out, str reduce)"
+        " -> Tensor");
+  m.def("gather_from_image(Tensor image, Tensor pix) -> Tensor");
+  m.def("_gather_from_image_backward(Tensor grad_out, Tensor pix, SymInt height, SymInt width) -> Tensor");
 }

@@ -8,6 +8,8 @@ import torch
 from ._loader import build_facts
 
 OPS = ("knn",)
+OPS += ("project_points", "sparse_depth", "scatter_to_image", "_scatter_to_image_backward", "gather_from_image",
+        "_gather_from_image_backward")
 
 
 def _kernels(op: str) -> list[str]:

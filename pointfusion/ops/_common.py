@@ -27,3 +27,22 @@ def register_autocast_fp32(op: str) -> None:
         return
     for device_type in ("cuda", "cpu"):
         torch.library.register_autocast(f"pointfusion::{op}", device_type, torch.float32)
+
+
+def check_pix_values(op: str, pix: torch.Tensor, size: int) -> None:
+    """Value check of a pixel-index tensor on an accelerator: every entry in [-1, size) (the C++ CPU kernels check
+    CPU tensors themselves). Synchronises with the device: callers skip it when validation is off."""
+    if pix.device.type == "cpu" or pix.numel() == 0:
+        return
+    lo, hi = int(pix.min()), int(pix.max())
+    if lo < -1 or hi >= size:
+        raise ValueError(f"pointfusion::{op}: pix must lie in [-1, H*W) = [-1, {size}), got values in [{lo}, {hi}]")
+
+
+def image_size_arg(op: str, image_size) -> tuple:
+    """(H, W) from a 2-sequence (tuple, list, torch.Size); the op itself checks that both are positive."""
+    try:
+        H, W = image_size
+    except (TypeError, ValueError):
+        raise ValueError(f"pointfusion::{op}: image_size must be (H, W), got {image_size!r}") from None
+    return H, W

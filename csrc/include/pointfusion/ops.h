@@ -6,6 +6,8 @@
 
 #include <tuple>
 
+#include "pointfusion/scatter_common.h"
+
 namespace pointfusion {
 
 // ---- knn -------------------------------------------------------------------------------------------------------
@@ -33,6 +35,117 @@ std::tuple<at::Tensor, at::Tensor> knn_cpu(const at::Tensor& queries, const at::
 std::tuple<at::Tensor, at::Tensor> knn_cuda(const at::Tensor& queries, const at::Tensor& points,
                                             const c10::optional<at::Tensor>& queries_lengths,
                                             const c10::optional<at::Tensor>& points_lengths, int64_t k);
+#endif
+
+// ---- project_points ----------------------------------------------------------------------------------------------
+// Pinhole projection of padded point clouds into an H x W grid (convention in projection_common.h).
+// Args:
+//   points      [B, N, 3] float32/float64: camera frame (x right, y down, z forward), or world frame with extrinsics
+//   intrinsics  [B, 3, 3] or [3, 3], dtype and device of points: K of the target H x W grid; finite, invertible
+//   extrinsics  optional [B, 4, 4] or [4, 4], dtype of points: world -> camera (the last row is not used); finite
+//   lengths     optional int64 [B]: valid points per cloud (default N)
+//   height, width  > 0: the grid
+// Returns (pix, uv, depth):
+//   pix    [B, N] int64 flat pixel index v * W + u, -1 for padding, non-finite points, z <= 0 or outside the grid
+//   uv     [B, N, 2] dtype of points: the projection (u, v) of every valid point, also outside the grid or behind
+//          the camera; 0 for padding and non-finite points
+//   depth  [B, N] dtype of points: camera-frame z of every valid point; 0 for padding and non-finite points
+void check_project_points_inputs(const at::Tensor& points, const at::Tensor& intrinsics,
+                                 const c10::optional<at::Tensor>& extrinsics,
+                                 const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width);
+// Value checks that read the tensors (finite, invertible intrinsics; finite extrinsics; lengths in [0, N]):
+// always on the CPU; for CUDA tensors the Python wrapper runs them when validation is on.
+void check_project_points_values_cpu(const at::Tensor& points, const at::Tensor& intrinsics,
+                                     const c10::optional<at::Tensor>& extrinsics,
+                                     const c10::optional<at::Tensor>& lengths);
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cpu(const at::Tensor& points,
+                                                                  const at::Tensor& intrinsics,
+                                                                  const c10::optional<at::Tensor>& extrinsics,
+                                                                  const c10::optional<at::Tensor>& lengths,
+                                                                  int64_t height, int64_t width);
+
+// ---- sparse_depth -------------------------------------------------------------------------------------------------
+// Sparse depth map of projected points.
+// Args:
+//   pix     [B, N] int64 flat pixel indices in [-1, H * W), -1 = no pixel
+//   depth   [B, N] float32/float64; points with a depth that is not finite and > 0 are ignored
+//   height, width  > 0
+//   reduce  "min" (z-buffer: the nearest point wins) or "mean" (average depth of the pixel's points)
+// Returns (depth_map, mask), both [B, 1, H, W]: depth_map of the dtype of depth, 0 where empty; mask bool, true
+// where at least one point landed.
+void check_sparse_depth_inputs(const at::Tensor& pix, const at::Tensor& depth, int64_t height, int64_t width,
+                               c10::string_view reduce);
+
+std::tuple<at::Tensor, at::Tensor> sparse_depth_cpu(const at::Tensor& pix, const at::Tensor& depth, int64_t height,
+                                                    int64_t width, c10::string_view reduce);
+
+// ---- scatter_to_image / gather_from_image ----------------------------------------------------------------------
+// Shared by the pixel ops: pix must be int64 [B, N] on `device`; values in [-1, P) are checked on the CPU.
+void check_pix(const at::Tensor& pix, const char* op, int64_t B, int64_t N, const at::Device& device);
+void check_pix_values_cpu(const at::Tensor& pix, const char* op, int64_t P);
+// "sum" | "mean" | "max" (ValueError otherwise).
+Reduce parse_scatter_reduce(c10::string_view reduce, const char* op);
+
+// Scatters point features into an image.
+// Args:
+//   features  [B, C, N] float16/bfloat16/float32/float64
+//   pix       [B, N] int64 in [-1, H * W), -1 = dropped
+//   height, width  > 0
+//   reduce    "sum" | "mean" | "max" over the points of a pixel
+// Returns [B, C, H, W] contiguous, dtype of features; pixels without points are 0. float16/bfloat16 accumulate
+// in float32.
+void check_scatter_to_image_inputs(const at::Tensor& features, const at::Tensor& pix, int64_t height,
+                                   int64_t width, c10::string_view reduce);
+
+// Gradient of scatter_to_image w.r.t. features.
+// Args:
+//   grad_out  [B, C, H, W] (any strides; channels-last is read in place)
+//   pix       [B, N] int64
+//   features  [B, C, N] and out [B, C, H, W] (the forward's input and result): needed for "max" only
+// Returns grad_features [B, C, N], dtype of grad_out: "sum" grad_out at the point's pixel, "mean" that divided by
+// the pixel's point count, "max" shared evenly among the points equal to the maximum; 0 where pix == -1.
+void check_scatter_to_image_backward_inputs(const at::Tensor& grad_out, const at::Tensor& pix,
+                                            const c10::optional<at::Tensor>& features,
+                                            const c10::optional<at::Tensor>& out, c10::string_view reduce);
+
+// Reads image pixels at the points.
+// Args:
+//   image  [B, C, H, W] float16/bfloat16/float32/float64, contiguous or channels-last (others are copied)
+//   pix    [B, N] int64 in [-1, H * W)
+// Returns [B, C, N] contiguous, dtype of image: image[b, :, pix[b, n]], 0 where pix == -1.
+void check_gather_from_image_inputs(const at::Tensor& image, const at::Tensor& pix);
+
+// Gradient of gather_from_image w.r.t. image: grad_image[b, c, p] = sum of grad_out[b, c, n] over pix[b, n] == p.
+// Args: grad_out [B, C, N], pix [B, N] int64, height/width of the image. Returns [B, C, H, W] contiguous.
+void check_gather_from_image_backward_inputs(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
+                                             int64_t width);
+
+at::Tensor scatter_to_image_cpu(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
+                                c10::string_view reduce);
+at::Tensor scatter_to_image_backward_cpu(const at::Tensor& grad_out, const at::Tensor& pix,
+                                         const c10::optional<at::Tensor>& features,
+                                         const c10::optional<at::Tensor>& out, c10::string_view reduce);
+at::Tensor gather_from_image_cpu(const at::Tensor& image, const at::Tensor& pix);
+at::Tensor gather_from_image_backward_cpu(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
+                                          int64_t width);
+
+#ifdef PF_WITH_CUDA
+std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cuda(const at::Tensor& points,
+                                                                   const at::Tensor& intrinsics,
+                                                                   const c10::optional<at::Tensor>& extrinsics,
+                                                                   const c10::optional<at::Tensor>& lengths,
+                                                                   int64_t height, int64_t width);
+std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, const at::Tensor& depth,
+                                                     int64_t height, int64_t width, c10::string_view reduce);
+at::Tensor scatter_to_image_cuda(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
+                                 c10::string_view reduce);
+at::Tensor scatter_to_image_backward_cuda(const at::Tensor& grad_out, const at::Tensor& pix,
+                                          const c10::optional<at::Tensor>& features,
+                                          const c10::optional<at::Tensor>& out, c10::string_view reduce);
+at::Tensor gather_from_image_cuda(const at::Tensor& image, const at::Tensor& pix);
+at::Tensor gather_from_image_backward_cuda(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
+                                           int64_t width);
 #endif
 
 }  // namespace pointfusion

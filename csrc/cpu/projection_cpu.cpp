@@ -1,0 +1,136 @@
+// CPU kernels of pointfusion::project_points and pointfusion::sparse_depth, and their registration.
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <limits>
+#include <vector>
+
+#include "pointfusion/checks.h"
+#include "pointfusion/ops.h"
+#include "pointfusion/projection_common.h"
+#include "pointfusion/scatter_common.h"
+
+namespace pointfusion {
+namespace {
+
+// Parallel over points; each point is independent (projection_common.h holds the maths).
+template <typename T>
+void project_points_cpu_impl(const T* points,      // [B, N, 3]
+                             const T* K,           // [B or 1, 3, 3]
+                             int64_t k_stride,     // 9, or 0 when one K serves every batch
+                             const T* E,           // [B or 1, 4, 4] or nullptr
+                             int64_t e_stride,     // 16 or 0
+                             const int64_t* lengths,  // [B] or nullptr
+                             int64_t B, int64_t N, int64_t H, int64_t W,
+                             int64_t* pix,         // [B, N]
+                             T* uv,                // [B, N, 2]
+                             T* depth) {           // [B, N]
+  at::parallel_for(0, B * N, 4096, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const int64_t b = i / N, n = i % N;
+      const T* p = points + i * 3;
+      const bool valid = (lengths == nullptr || n < lengths[b]) && pf_isfinite(p[0]) && pf_isfinite(p[1]) &&
+                         pf_isfinite(p[2]);
+      if (!valid) {
+        pix[i] = -1;
+        uv[2 * i] = uv[2 * i + 1] = depth[i] = T(0);
+        continue;
+      }
+      T u, v, z;
+      project_point(p, K + b * k_stride, E == nullptr ? nullptr : E + b * e_stride, u, v, z);
+      uv[2 * i] = u;
+      uv[2 * i + 1] = v;
+      depth[i] = z;
+      pix[i] = z > T(0) ? pixel_index(u, v, H, W) : -1;
+    }
+  });
+}
+
+// Parallel over batches; within one, points in increasing index. "min": a z-buffer (strict `<`, so the first
+// of equal depths stays; the value is the same either way). "mean": sum and count, then divide.
+template <typename T>
+void sparse_depth_cpu_impl(const int64_t* pix,  // [B, N]
+                           const T* depth,      // [B, N]
+                           int64_t B, int64_t N, int64_t P, bool mean,
+                           T* depth_map,        // [B, P]
+                           bool* mask) {        // [B, P]
+  at::parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+    std::vector<int64_t> count(mean ? P : 0);
+    for (int64_t b = b0; b < b1; ++b) {
+      T* out = depth_map + b * P;
+      bool* m = mask + b * P;
+      std::fill(out, out + P, mean ? T(0) : std::numeric_limits<T>::infinity());
+      std::fill(count.begin(), count.end(), int64_t(0));
+      for (int64_t n = 0; n < N; ++n) {
+        const int64_t p = checked_pix(pix[b * N + n], P);
+        const T d = depth[b * N + n];
+        if (p < 0 || !depth_ok(d)) continue;
+        if (mean) {
+          out[p] += d;
+          ++count[p];
+        } else if (d < out[p]) {
+          out[p] = d;
+        }
+      }
+      for (int64_t p = 0; p < P; ++p) {
+        m[p] = mean ? count[p] > 0 : out[p] < std::numeric_limits<T>::infinity();
+        out[p] = !m[p] ? T(0) : (mean ? out[p] / T(count[p]) : out[p]);
+      }
+    }
+  });
+}
+
+}  // namespace
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cpu(const at::Tensor& points,
+                                                                  const at::Tensor& intrinsics,
+                                                                  const c10::optional<at::Tensor>& extrinsics,
+                                                                  const c10::optional<at::Tensor>& lengths,
+                                                                  int64_t height, int64_t width) {
+  check_project_points_inputs(points, intrinsics, extrinsics, lengths, height, width);
+  TORCH_INTERNAL_ASSERT(points.device().is_cpu());
+  check_project_points_values_cpu(points, intrinsics, extrinsics, lengths);
+  const int64_t B = points.size(0), N = points.size(1);
+  const at::Tensor p = points.contiguous();
+  const at::Tensor K = intrinsics.contiguous();
+  const at::Tensor E = extrinsics.has_value() ? extrinsics->contiguous() : at::Tensor();
+  const at::Tensor L = lengths.has_value() ? lengths->contiguous() : at::Tensor();
+  at::Tensor pix = at::empty({B, N}, p.options().dtype(at::kLong));
+  at::Tensor uv = at::empty({B, N, 2}, p.options());
+  at::Tensor depth = at::empty({B, N}, p.options());
+  if (B * N == 0) return {pix, uv, depth};
+  AT_DISPATCH_FLOATING_TYPES(p.scalar_type(), "pointfusion::project_points_cpu", [&] {
+    project_points_cpu_impl<scalar_t>(p.data_ptr<scalar_t>(), K.data_ptr<scalar_t>(), K.dim() == 3 ? 9 : 0,
+                                      E.defined() ? E.data_ptr<scalar_t>() : nullptr, E.dim() == 3 ? 16 : 0,
+                                      L.defined() ? L.data_ptr<int64_t>() : nullptr, B, N, height, width,
+                                      pix.data_ptr<int64_t>(), uv.data_ptr<scalar_t>(), depth.data_ptr<scalar_t>());
+  });
+  return {pix, uv, depth};
+}
+
+std::tuple<at::Tensor, at::Tensor> sparse_depth_cpu(const at::Tensor& pix, const at::Tensor& depth, int64_t height,
+                                                    int64_t width, c10::string_view reduce) {
+  check_sparse_depth_inputs(pix, depth, height, width, reduce);
+  TORCH_INTERNAL_ASSERT(pix.device().is_cpu());
+  const int64_t B = pix.size(0), N = pix.size(1), P = height * width;
+  check_pix_values_cpu(pix, "sparse_depth", P);
+  const at::Tensor px = pix.contiguous();
+  const at::Tensor d = depth.contiguous();
+  at::Tensor depth_map = at::empty({B, 1, height, width}, d.options());
+  at::Tensor mask = at::empty({B, 1, height, width}, d.options().dtype(at::kBool));
+  if (B == 0) return {depth_map, mask};
+  AT_DISPATCH_FLOATING_TYPES(d.scalar_type(), "pointfusion::sparse_depth_cpu", [&] {
+    sparse_depth_cpu_impl<scalar_t>(px.data_ptr<int64_t>(), d.data_ptr<scalar_t>(), B, N, P, reduce == "mean",
+                                    depth_map.data_ptr<scalar_t>(), mask.data_ptr<bool>());
+  });
+  return {depth_map, mask};
+}
+
+TORCH_LIBRARY_IMPL(pointfusion, CPU, m) {
+  m.impl("project_points", &project_points_cpu);
+  m.impl("sparse_depth", &sparse_depth_cpu);
+}
+
+}  // namespace pointfusion
