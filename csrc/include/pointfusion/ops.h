@@ -131,6 +131,13 @@ at::Tensor gather_from_image_backward_cpu(const at::Tensor& grad_out, const at::
                                           int64_t width);
 
 #ifdef PF_WITH_CUDA
+namespace cuda {
+struct PixelSegments;
+}
+// The points of pix [B, N] (contiguous, CUDA) grouped by pixel, sorted on the current stream
+// (scatter_cuda.cpp; layout in scatter_launch.h); scratch holds their storage. Needs B * N > 0.
+cuda::PixelSegments pixel_segments_cuda(const at::Tensor& pix, int64_t P, at::Tensor& scratch, const char* op);
+
 std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cuda(const at::Tensor& points,
                                                                    const at::Tensor& intrinsics,
                                                                    const c10::optional<at::Tensor>& extrinsics,
