@@ -9,7 +9,7 @@ TORCH_LIBRARY(pointfusion, m) {
         " -> (Tensor dist, Tensor idx)");
   // Points <-> image grid (projection, sparse depth, scatter, gather); see include/pointfusion/ops.h.
   m.def("project_points(Tensor points, Tensor intrinsics, Tensor? extrinsics, Tensor? lengths, SymInt height,"
-        " SymInt width) -> (Tensor pix, Tensor uv, Tensor depth)");
+        " SymInt width) -> (Tensor uv, Tensor depth, Tensor pix)");
   m.def("sparse_depth(Tensor pix, Tensor depth, SymInt height, SymInt width, str reduce)"
         " -> (Tensor depth_map, Tensor mask)");
   m.def("scatter_to_image(Tensor features, Tensor pix, SymInt height, SymInt width, str reduce) -> Tensor");

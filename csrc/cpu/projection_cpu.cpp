@@ -100,14 +100,14 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cpu(const at::Tens
   at::Tensor pix = at::empty({B, N}, p.options().dtype(at::kLong));
   at::Tensor uv = at::empty({B, N, 2}, p.options());
   at::Tensor depth = at::empty({B, N}, p.options());
-  if (B * N == 0) return {pix, uv, depth};
+  if (B * N == 0) return {uv, depth, pix};
   AT_DISPATCH_FLOATING_TYPES(p.scalar_type(), "pointfusion::project_points_cpu", [&] {
     project_points_cpu_impl<scalar_t>(p.data_ptr<scalar_t>(), K.data_ptr<scalar_t>(), K.dim() == 3 ? 9 : 0,
                                       E.defined() ? E.data_ptr<scalar_t>() : nullptr, E.dim() == 3 ? 16 : 0,
                                       L.defined() ? L.data_ptr<int64_t>() : nullptr, B, N, height, width,
                                       pix.data_ptr<int64_t>(), uv.data_ptr<scalar_t>(), depth.data_ptr<scalar_t>());
   });
-  return {pix, uv, depth};
+  return {uv, depth, pix};
 }
 
 std::tuple<at::Tensor, at::Tensor> sparse_depth_cpu(const at::Tensor& pix, const at::Tensor& depth, int64_t height,

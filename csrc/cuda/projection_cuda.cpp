@@ -37,7 +37,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cuda(const at::Ten
   at::Tensor pix = at::empty({B, N}, p.options().dtype(at::kLong));
   at::Tensor uv = at::empty({B, N, 2}, p.options());
   at::Tensor depth = at::empty({B, N}, p.options());
-  if (B * N == 0) return {pix, uv, depth};
+  if (B * N == 0) return {uv, depth, pix};
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES(p.scalar_type(), "pointfusion::project_points_cuda", [&] {
     check_launch(cuda::project_points_launch<scalar_t>(
@@ -47,7 +47,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cuda(const at::Ten
                      uv.data_ptr<scalar_t>(), depth.data_ptr<scalar_t>(), stream),
                  "project_points");
   });
-  return {pix, uv, depth};
+  return {uv, depth, pix};
 }
 
 std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, const at::Tensor& depth,

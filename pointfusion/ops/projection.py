@@ -82,7 +82,9 @@ def project_points(points: Tensor, intrinsics: Tensor, image_size: Sequence[int]
     if _config.syncing_checks_active() and points.device.type != "cpu" and points.dim() == 3:
         check_lengths_values("project_points", "lengths", lengths, points.shape[1], "N")
         _check_camera_values(intrinsics, extrinsics)
-    return Projection(*torch.ops.pointfusion.project_points.default(points, intrinsics, extrinsics, lengths, H, W))
+    # the op returns its float outputs first (opcheck's autograd check sums the outputs into the first one's dtype)
+    uv, depth, pix = torch.ops.pointfusion.project_points.default(points, intrinsics, extrinsics, lengths, H, W)
+    return Projection(pix, uv, depth)
 
 
 def _check_camera_values(intrinsics: Tensor, extrinsics: Optional[Tensor]) -> None:
@@ -218,7 +220,7 @@ def _project_points_fake(points, intrinsics, extrinsics, lengths, height, width)
               f"lengths must be on {points.device} like the other inputs, got {lengths.device}")
     _check_image_size("project_points", height, width)
     B, N = points.shape[0], points.shape[1]
-    return (points.new_empty((B, N), dtype=torch.int64), points.new_empty((B, N, 2)), points.new_empty((B, N)))
+    return points.new_empty((B, N, 2)), points.new_empty((B, N)), points.new_empty((B, N), dtype=torch.int64)
 
 
 @torch.library.register_fake("pointfusion::sparse_depth")
@@ -287,7 +289,7 @@ def _project_points_setup_context(ctx, inputs, output):
     ctx.save_for_backward(points, intrinsics, extrinsics, lengths)
 
 
-def _project_points_backward(ctx, grad_pix, grad_uv, grad_depth):
+def _project_points_backward(ctx, grad_uv, grad_depth, grad_pix):
     points, intrinsics, extrinsics, lengths = ctx.saved_tensors
     if grad_uv is None:
         grad_uv = torch.zeros(points.shape[:2] + (2,), dtype=points.dtype, device=points.device)

@@ -124,7 +124,7 @@ def _scatter_to_image_backward_fake(grad_out, pix, features, out, reduce):
     if reduce == "max":
         check(features is not None and out is not None, "reduce='max' needs features and out")
     B, C, N = grad_out.shape[0], grad_out.shape[1], pix.shape[1]
-    return grad_out.new_empty((B, C, N), memory_format=torch.contiguous_format)
+    return grad_out.new_empty((B, C, N))
 
 
 @torch.library.register_fake("pointfusion::gather_from_image")
@@ -135,7 +135,7 @@ def _gather_from_image_fake(image, pix):
     check(image.dtype.is_floating_point, f"image must be a floating-point tensor, got {image.dtype}")
     check(image.shape[2] > 0 and image.shape[3] > 0, f"image must have H, W > 0, got {list(image.shape)}")
     _check_pix(op, pix, image.shape[0], None, image.device)
-    return image.new_empty((image.shape[0], image.shape[1], pix.shape[1]), memory_format=torch.contiguous_format)
+    return image.new_empty((image.shape[0], image.shape[1], pix.shape[1]))
 
 
 @torch.library.register_fake("pointfusion::_gather_from_image_backward")
@@ -146,8 +146,7 @@ def _gather_from_image_backward_fake(grad_out, pix, height, width):
           f"grad_out must be a floating-point [B, C, N], got {grad_out.dtype} {list(grad_out.shape)}")
     _check_pix(op, pix, grad_out.shape[0], grad_out.shape[2], grad_out.device)
     _check_image_size(op, height, width)
-    return grad_out.new_empty((grad_out.shape[0], grad_out.shape[1], height, width),
-                              memory_format=torch.contiguous_format)
+    return grad_out.new_empty((grad_out.shape[0], grad_out.shape[1], height, width))
 
 
 # ---- autograd: scatter and gather are each other's adjoints, so every backward is one of the ops again and

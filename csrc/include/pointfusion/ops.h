@@ -45,11 +45,11 @@ std::tuple<at::Tensor, at::Tensor> knn_cuda(const at::Tensor& queries, const at:
 //   extrinsics  optional [B, 4, 4] or [4, 4], dtype of points: world -> camera (the last row is not used); finite
 //   lengths     optional int64 [B]: valid points per cloud (default N)
 //   height, width  > 0: the grid
-// Returns (pix, uv, depth):
-//   pix    [B, N] int64 flat pixel index v * W + u, -1 for padding, non-finite points, z <= 0 or outside the grid
+// Returns (uv, depth, pix) (float outputs first; pointfusion.ops.project_points returns them as (pix, uv, depth)):
 //   uv     [B, N, 2] dtype of points: the projection (u, v) of every valid point, also outside the grid or behind
 //          the camera; 0 for padding and non-finite points
 //   depth  [B, N] dtype of points: camera-frame z of every valid point; 0 for padding and non-finite points
+//   pix    [B, N] int64 flat pixel index v * W + u, -1 for padding, non-finite points, z <= 0 or outside the grid
 void check_project_points_inputs(const at::Tensor& points, const at::Tensor& intrinsics,
                                  const c10::optional<at::Tensor>& extrinsics,
                                  const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width);
