@@ -11,6 +11,7 @@ import torch
 
 import pointfusion
 from pointfusion.ops import knn
+from pointfusion.ops import gather_from_image, project_points, scatter_to_image, sparse_depth
 
 
 def knn_cases():
@@ -27,6 +28,50 @@ def knn_cases():
         yield f"knn B{B} M{M} N{N} D{D} k{k}", (q, p, k, ql, pl)
 
 
+def projection_cases():
+    """(name, fn) pairs: fn(device) runs one path of the projection / sparse-depth / scatter / gather kernels,
+    forward and backward, and returns tensors to compare between the CPU and CUDA."""
+    g = torch.Generator().manual_seed(1)
+    for B, N, H, W in [(2, 500, 7, 9), (1, 3000, 4, 5), (3, 40, 16, 1), (2, 0, 3, 4), (0, 6, 3, 4)]:
+        pts = torch.randn(B, N, 3, generator=g) * 2
+        pts[..., 2] += 3
+        if B > 0 and N > 3:
+            pts[0, 1, 0] = float("nan")
+            pts[0, 2, 2] = 0.0
+        K = torch.tensor([[W * 0.6, 0.1, (W - 1) / 2], [0, H * 0.6, (H - 1) / 2], [0, 0, 1]]).expand(B, 3, 3)
+        E = torch.eye(4)
+        E[:3, 3] = torch.tensor([0.1, -0.2, 0.3])
+        L = torch.randint(0, N + 1, (B,), generator=g)
+        feats = torch.randn(B, 10, N, generator=g)
+        img = torch.randn(B, 10, H, W, generator=g)
+
+        def proj(dev, pts=pts, K=K, E=E, L=L, H=H, W=W):
+            out = project_points(pts.to(dev), K.to(dev), (H, W), lengths=L.to(dev), extrinsics=E.to(dev))
+            res = list(out)
+            for reduce in ("min", "mean"):
+                res += list(sparse_depth(out.pix, out.depth, (H, W), reduce=reduce))
+            return res
+
+        def scatter(dev, pts=pts, K=K, feats=feats, img=img, H=H, W=W):
+            pix = project_points(pts.to(dev), K.to(dev), (H, W)).pix
+            res = []
+            for dtype in (torch.float32, torch.float64, torch.bfloat16):
+                for reduce in ("sum", "mean", "max"):
+                    f = feats.to(dev, dtype).detach().requires_grad_()
+                    out = scatter_to_image(f, pix, (H, W), reduce=reduce)
+                    out.sum().backward()
+                    res += [out.float(), f.grad.float()]
+                for layout in (torch.contiguous_format, torch.channels_last):
+                    i = img.to(dev, dtype).contiguous(memory_format=layout).detach().requires_grad_()
+                    out = gather_from_image(i, pix)
+                    (out * 2).sum().backward()
+                    res += [out.float(), i.grad.float()]
+            return res
+
+        yield f"project+sparse_depth B{B} N{N} {H}x{W}", proj
+        yield f"scatter+gather B{B} N{N} {H}x{W}", scatter
+
+
 def main() -> int:
     failures = 0
     for name, (q, p, k, ql, pl) in knn_cases():
@@ -34,6 +79,12 @@ def main() -> int:
         gpu = knn(q.cuda(), p.cuda(), k, queries_lengths=ql.cuda(), points_lengths=pl.cuda())
         torch.cuda.synchronize()
         ok = torch.equal(gpu.idx.cpu(), cpu.idx) and torch.allclose(gpu.dist.cpu(), cpu.dist, equal_nan=True)
+        print(f"{'ok  ' if ok else 'FAIL'} {name}")
+        failures += not ok
+    for name, fn in projection_cases():
+        cpu, gpu = fn("cpu"), fn("cuda")
+        torch.cuda.synchronize()
+        ok = all(torch.allclose(a, b.cpu(), rtol=1e-2, atol=1e-2, equal_nan=True) for a, b in zip(cpu, gpu))
         print(f"{'ok  ' if ok else 'FAIL'} {name}")
         failures += not ok
     qq = torch.rand(2, 300, 3, device="cuda", requires_grad=True)

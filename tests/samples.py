@@ -200,8 +200,8 @@ def sample_inputs_scatter(device="cpu", dtype=torch.float32, requires_grad=False
 
 
 def sample_inputs_gather(device="cpu", dtype=torch.float32, requires_grad=False):
-    """(image, pix) cases: contiguous, channels-last, non-contiguous (sliced) images, a 1 x 1 and a 1-wide grid,
-    dropped points, N = 0, B = 0."""
+    """(image, pix) cases: contiguous, channels-last, cropped, channel-sliced and expanded images, a 1 x 1 and a
+    1-wide grid, dropped points, N = 0, B = 0."""
     g = torch.Generator().manual_seed(11)
     cases = []
     img = torch.randn(3, 6, 7, 9, generator=g, dtype=torch.float64).to(dtype).to(device)
@@ -209,7 +209,9 @@ def sample_inputs_gather(device="cpu", dtype=torch.float32, requires_grad=False)
     cases.append((img, pix))
     cases.append((img.contiguous(memory_format=torch.channels_last), pix))
     big = torch.randn(2, 8, 10, 12, generator=g, dtype=torch.float64).to(dtype).to(device)
-    cases.append((big[:, 1:6, 2:9, 3:11], collide_pix(2, 30, 56, device=device, generator=g)))   # strided view
+    cases.append((big[:, 1:6, 2:9, 3:11], collide_pix(2, 30, 56, device=device, generator=g)))   # crop: copied
+    cases.append((big[:, 1:6], collide_pix(2, 30, 120, device=device, generator=g)))   # channel slice: in place
+    cases.append((big[:1, :1].expand(2, 8, 10, 12), collide_pix(2, 30, 120, device=device, generator=g)))  # stride 0
     cases.append((torch.randn(2, 3, 1, 1, generator=g, dtype=torch.float64).to(dtype).to(device),
                   collide_pix(2, 4, 1, device=device, generator=g)))
     cases.append((torch.randn(1, 2, 5, 1, generator=g, dtype=torch.float64).to(dtype).to(device)

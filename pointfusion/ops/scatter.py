@@ -52,8 +52,8 @@ def gather_from_image(image: Tensor, pix: Tensor) -> Tensor:
     """Reads the image at the points' pixels.
 
     Args:
-        image: [B, C, H, W] float16/bfloat16/float32/float64; contiguous and channels-last images are read in
-            place, other layouts are copied first.
+        image: [B, C, H, W] float16/bfloat16/float32/float64. Contiguous and channels-last images (also channel
+            slices and expanded tensors) are read in place; spatial crops are copied first.
         pix: [B, N] int64 flat pixel indices in [-1, H*W).
 
     Returns:

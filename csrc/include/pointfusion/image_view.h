@@ -1,5 +1,6 @@
-// An image [B, C, H, W] addressed as [B, C, P = H * W]: element (b, c, p) at b * sB + c * sC + p * sP. Both
-// contiguous (NCHW) and channels-last (NHWC) images are read in place; any other layout is copied to NCHW.
+// An image [B, C, H, W] addressed as [B, C, P = H * W]: element (b, c, p) at b * sB + c * sC + p * sP. Read in
+// place whenever a row folds into its pixels, stride(2) == W * stride(3): contiguous (NCHW) and channels-last
+// images, channel or batch slices, expanded gradients. Other layouts (spatial crops) are copied to NCHW.
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -13,11 +14,10 @@ struct ImageView {
 };
 
 inline ImageView image_view(const at::Tensor& image) {
-  at::Tensor t = image;
-  if (!t.is_contiguous() && !t.is_contiguous(at::MemoryFormat::ChannelsLast)) t = t.contiguous();
-  // In both layouts stride(2) == W * stride(3) whenever H, W > 1, so p = h * W + w sits at p * stride(3).
+  const int64_t H = image.size(2), W = image.size(3);
   // A size-1 dimension may carry any stride: with W == 1, p = h and its stride is stride(2).
-  const int64_t sP = t.size(3) == 1 ? t.stride(2) : t.stride(3);
+  const at::Tensor t = (H == 1 || W == 1 || image.stride(2) == W * image.stride(3)) ? image : image.contiguous();
+  const int64_t sP = W == 1 ? t.stride(2) : t.stride(3);
   return ImageView{t, t.stride(0), t.stride(1), sP};
 }
 

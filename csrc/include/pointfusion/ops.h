@@ -100,7 +100,7 @@ void check_scatter_to_image_inputs(const at::Tensor& features, const at::Tensor&
 
 // Gradient of scatter_to_image w.r.t. features.
 // Args:
-//   grad_out  [B, C, H, W] (any strides; channels-last is read in place)
+//   grad_out  [B, C, H, W], any strides (read in place when rows fold into pixels, see image_view.h)
 //   pix       [B, N] int64
 //   features  [B, C, N] and out [B, C, H, W] (the forward's input and result): needed for "max" only
 // Returns grad_features [B, C, N], dtype of grad_out: "sum" grad_out at the point's pixel, "mean" that divided by
@@ -111,7 +111,7 @@ void check_scatter_to_image_backward_inputs(const at::Tensor& grad_out, const at
 
 // Reads image pixels at the points.
 // Args:
-//   image  [B, C, H, W] float16/bfloat16/float32/float64, contiguous or channels-last (others are copied)
+//   image  [B, C, H, W] float16/bfloat16/float32/float64, any strides (see image_view.h)
 //   pix    [B, N] int64 in [-1, H * W)
 // Returns [B, C, N] contiguous, dtype of image: image[b, :, pix[b, n]], 0 where pix == -1.
 void check_gather_from_image_inputs(const at::Tensor& image, const at::Tensor& pix);

@@ -4,7 +4,7 @@
 //
 // T is float, double, __half or __nv_bfloat16; half types accumulate in float. pix is [B, N] int64 and any value
 // outside [0, P) means "no pixel" (P = H * W). Images are [B, C, P] with element (b, c, p) at
-// b * sB + c * sC + p * sP (contiguous NCHW or channels-last).
+// b * sB + c * sC + p * sP (see image_view.h).
 #pragma once
 
 #include <cuda_bf16.h>

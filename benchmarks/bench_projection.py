@@ -1,0 +1,137 @@
+"""Projection / sparse depth / scatter / gather benchmark: each pointfusion op vs its pure-PyTorch reference, in
+one process. Prints a table and writes benchmarks/results/projection_<dev>.json.
+
+    python benchmarks/bench_projection.py --device cuda [--quick] [--out DIR]
+
+Shapes (issue 3): B=32 clouds of 20,000 points into 256x256 with C=64 channels; B=8 KITTI-sized scans (20,000
+points) into 376x1241, C=64; and the five scales of a 228x304 (NYU crop) image with 500 points, B=8, C=64, each
+scale the stride-2 (ceil) downsampling of the one before. The floor of a row is max(bytes that must move /
+measured bandwidth, an empty op's launch time); the bytes counted are the inputs read once and the outputs
+written once (for a gather: only the pixels that are read).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+
+import torch
+
+from common import Row, fits, floor_ms, median_ms, peak_mem_mb, print_table, write_json
+from samples import camera, scene_points
+
+import pointfusion
+from pointfusion import reference
+from pointfusion.ops import gather_from_image, project_points, scale_intrinsics, scatter_to_image, sparse_depth
+
+
+def scales(H: int, W: int, n: int = 5):
+    out = [(H, W)]
+    for _ in range(n - 1):
+        H, W = math.ceil(H / 2), math.ceil(W / 2)
+        out.append((H, W))
+    return out
+
+
+# (name, B, N, H, W, C, src size for the intrinsics)
+CASES = [("B32 N20k 256x256", 32, 20000, 256, 256, 64, (256, 256)),
+         ("KITTI B8 N20k", 8, 20000, 376, 1241, 64, (376, 1241))]
+CASES += [(f"NYU N500 s{i} {h}x{w}", 8, 500, h, w, 64, (228, 304)) for i, (h, w) in enumerate(scales(228, 304))]
+QUICK = {CASES[0][0], CASES[2][0], CASES[-1][0]}
+OPS = ["project", "depth min", "depth mean", "scat sum", "scat mean", "scat max", "gather", "scat mean f+b",
+       "gather f+b"]
+
+
+def make_inputs(B, N, H, W, C, src, device):
+    g = torch.Generator().manual_seed(0)
+    pts = scene_points(B, N, generator=g, behind=0.05, spread=0.8).to(device)
+    K = scale_intrinsics(camera(*src, B=B, generator=g), src, (H, W), mode="stride").to(device)
+    pix, _, depth = project_points(pts, K, (H, W))
+    feats = torch.randn(B, C, N, generator=g).to(device)
+    img = torch.randn(B, C, H, W, generator=g).to(device)
+    return pts, K, pix, depth, feats, img
+
+
+def op_fns(op, B, N, H, W, C, inputs):
+    """(ours, reference, bytes that must move, reference scratch bytes) for one op."""
+    pts, K, pix, depth, feats, img = inputs
+    P = H * W
+    if op == "project":
+        return (lambda: project_points(pts, K, (H, W)), lambda: reference.project_points(pts, K, (H, W)),
+                B * N * (12 + 8 + 8 + 4), B * N * 4 * 40)
+    if op.startswith("depth"):
+        r = op.split()[1]
+        return (lambda: sparse_depth(pix, depth, (H, W), reduce=r),
+                lambda: reference.sparse_depth(pix, depth, (H, W), reduce=r), B * N * 12 + B * P * 5, B * P * 24)
+    scatter_bytes = B * C * N * 4 + B * N * 8 + B * C * P * 4
+    gather_bytes = B * N * 8 + 2 * B * C * N * 4
+    ref_scratch = B * C * (P + 1) * 4 * 2 + B * C * N * 8
+    if op in ("scat sum", "scat mean", "scat max"):
+        r = op.split()[1]
+        return (lambda: scatter_to_image(feats, pix, (H, W), reduce=r),
+                lambda: reference.scatter_to_image(feats, pix, (H, W), reduce=r), scatter_bytes, ref_scratch)
+    if op == "gather":
+        return (lambda: gather_from_image(img, pix), lambda: reference.gather_from_image(img, pix), gather_bytes,
+                ref_scratch)
+    if op == "scat mean f+b":
+        grad = torch.randn_like(img)  # a dense gradient, as from a real loss
+
+        def run(fn):
+            f = feats.detach().requires_grad_()
+            fn(f, pix, (H, W), reduce="mean").backward(grad)
+            return f.grad
+        return (lambda: run(scatter_to_image), lambda: run(reference.scatter_to_image),
+                scatter_bytes + 2 * B * C * N * 4 + B * N * 8, 3 * ref_scratch)
+    if op == "gather f+b":
+        grad = torch.randn_like(feats)
+
+        def run(fn):
+            i = img.detach().requires_grad_()
+            fn(i, pix).backward(grad)
+            return i.grad
+        return (lambda: run(gather_from_image), lambda: run(reference.gather_from_image),
+                gather_bytes + B * C * N * 4 + B * C * P * 4, 3 * ref_scratch)
+    raise ValueError(op)
+
+
+def run(device: str, quick: bool, out_dir):
+    rows: list[Row] = []
+    for name, B, N, H, W, C, src in CASES:
+        if quick and name not in QUICK:
+            continue
+        inputs = make_inputs(B, N, H, W, C, src, device)
+        placed = int((inputs[2] >= 0).sum())
+        for op in OPS:
+            ours, ref, bytes_moved, ref_scratch = op_fns(op, B, N, H, W, C, inputs)
+            case = f"{name} {op}"
+            shape = dict(B=B, N=N, H=H, W=W, C=C, op=op, placed_points=placed)
+            for method, fn, scratch in (("pointfusion", ours, 0), ("reference", ref, ref_scratch)):
+                row = Row(case=case, method=method, shape=shape,
+                          floor_ms=floor_ms(device, bytes_moved, 0.0) if method == "pointfusion" else None)
+                if not fits(device, scratch):
+                    row.note = f"skipped: needs ~{scratch / 2**30:.1f} GiB of scratch"
+                else:
+                    try:
+                        row.median_ms = median_ms(fn, device)
+                        row.peak_mem_mb = peak_mem_mb(fn, device)
+                    except RuntimeError as err:  # e.g. out of memory: report it
+                        row.note = f"failed: {str(err).splitlines()[0][:80]}"
+                        if device == "cuda":
+                            torch.cuda.empty_cache()
+                rows.append(row)
+        del inputs
+        if device == "cuda":
+            torch.cuda.empty_cache()
+    print_table(rows, f"projection / scatter / gather on {device} "
+                      f"({torch.cuda.get_device_name(0) if device == 'cuda' else 'CPU'}, "
+                      f"{torch.get_num_threads()} threads, torch {torch.__version__})")
+    write_json("projection", device, rows, out_dir)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--quick", action="store_true", help="a few shapes only")
+    ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
+    args = ap.parse_args()
+    _ = pointfusion.info()
+    run(args.device, args.quick, args.out)
