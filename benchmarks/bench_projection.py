@@ -75,20 +75,20 @@ def op_fns(op, B, N, H, W, C, inputs):
     if op == "scat mean f+b":
         grad = torch.randn_like(img)  # a dense gradient, as from a real loss
 
-        def run(fn):
+        def scatter_step(fn):
             f = feats.detach().requires_grad_()
             fn(f, pix, (H, W), reduce="mean").backward(grad)
             return f.grad
-        return (lambda: run(scatter_to_image), lambda: run(reference.scatter_to_image),
+        return (lambda: scatter_step(scatter_to_image), lambda: scatter_step(reference.scatter_to_image),
                 scatter_bytes + 2 * B * C * N * 4 + B * N * 8, 3 * ref_scratch)
     if op == "gather f+b":
         grad = torch.randn_like(feats)
 
-        def run(fn):
+        def gather_step(fn):
             i = img.detach().requires_grad_()
             fn(i, pix).backward(grad)
             return i.grad
-        return (lambda: run(gather_from_image), lambda: run(reference.gather_from_image),
+        return (lambda: gather_step(gather_from_image), lambda: gather_step(reference.gather_from_image),
                 gather_bytes + B * C * N * 4 + B * C * P * 4, 3 * ref_scratch)
     raise ValueError(op)
 

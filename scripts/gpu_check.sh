@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # GPU check: on a CUDA machine with torch preinstalled and no internet, build pointfusion in place, run the
 # CUDA tests, a compute-sanitizer subset and the benchmarks, and leave at most 8 files in OUTDIR:
-#   build.log  info.json  tests.log  sanitizer.log  bench.log  <op>_cuda.json (one per benchmarked op)
+#   build.log  info.json  tests.log  sanitizer.log  bench.log  <op>_cuda.json (one per benchmarks/bench_*.py:
+#   knn_cuda.json, projection_cuda.json)
 # Usage: scripts/gpu_check.sh OUTDIR        (env: PYTHON, TORCH_CUDA_ARCH_LIST (default 9.0), QUICK=1)
 set -uo pipefail
 OUT=${1:?usage: scripts/gpu_check.sh OUTDIR}

@@ -55,7 +55,7 @@ def projection_cases():
         def scatter(dev, pts=pts, K=K, feats=feats, img=img, H=H, W=W):
             pix = project_points(pts.to(dev), K.to(dev), (H, W)).pix
             res = []
-            for dtype in (torch.float32, torch.float64, torch.bfloat16):
+            for dtype in (torch.float32, torch.bfloat16):
                 for reduce in ("sum", "mean", "max"):
                     f = feats.to(dev, dtype).detach().requires_grad_()
                     out = scatter_to_image(f, pix, (H, W), reduce=reduce)

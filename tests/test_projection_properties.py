@@ -18,8 +18,9 @@ def _pix(g, B, N, P):
     return torch.where(torch.rand(B, N, generator=g) < 0.3, -1, pix)
 
 
-@given(B=st.integers(0, 3), N=st.integers(0, 60), H=st.integers(1, 12), W=st.integers(1, 12), seed=st.integers(0, 2**16),
-       batched_k=st.booleans(), extr=st.sampled_from([None, "one", "batched"]), use_lengths=st.booleans())
+@given(B=st.integers(0, 3), N=st.integers(0, 60), H=st.integers(1, 12), W=st.integers(1, 12),
+       seed=st.integers(0, 2**16), batched_k=st.booleans(), extr=st.sampled_from([None, "one", "batched"]),
+       use_lengths=st.booleans())
 def test_project_points_property_matches_reference(B, N, H, W, seed, batched_k, extr, use_lengths):
     g = torch.Generator().manual_seed(seed)
     p = scene_points(B, N, dtype=torch.float64, generator=g)

@@ -80,8 +80,8 @@ cuda::PixelSegments pixel_segments_cuda(const at::Tensor& pix, int64_t P, at::Te
   const int64_t B = pix.size(0), N = pix.size(1);
   TORCH_CHECK(B * N > 0 && B * N < std::numeric_limits<int32_t>::max() &&
                   B * P < int64_t(std::numeric_limits<uint32_t>::max()),
-              "pointfusion::", op, ": the CUDA kernels need B * N < 2^31 points and B * H * W < 2^32 - 1 pixels, got B = ",
-              B, ", N = ", N, ", H * W = ", P);
+              "pointfusion::", op, ": the CUDA kernels need B * N < 2^31 points and B * H * W < 2^32 - 1 pixels, ",
+              "got B = ", B, ", N = ", N, ", H * W = ", P);
   const size_t bytes = cuda::pixel_segments_scratch_bytes(B, N, P);
   TORCH_CHECK(bytes > 0, "pointfusion::", op, ": cub cannot size the sort by pixel");
   scratch = at::empty({int64_t(bytes)}, pix.options().dtype(at::kByte));
@@ -145,7 +145,9 @@ at::Tensor gather_from_image_backward_cuda(const at::Tensor& grad_out, const at:
   TORCH_INTERNAL_ASSERT(grad_out.device().is_cuda());
   const c10::cuda::OptionalCUDAGuard guard(grad_out.device());
   // Deterministic algorithms requested: the sorted sum-scatter instead of float atomics.
-  if (at::globalContext().deterministicAlgorithms()) return scatter_sorted(grad_out, pix, height, width, Reduce::Sum, op);
+  if (at::globalContext().deterministicAlgorithms()) {
+    return scatter_sorted(grad_out, pix, height, width, Reduce::Sum, op);
+  }
 
   const int64_t B = grad_out.size(0), C = grad_out.size(1), N = grad_out.size(2), P = height * width;
   const at::Tensor g = grad_out.contiguous();
