@@ -68,10 +68,10 @@ def test_scatter_gather_property_matches_reference(B, C, N, H, W, seed, reduce):
     torch.testing.assert_close(lhs, rhs)
 
 
-@given(B=st.integers(0, 3), C=st.integers(1, 20), N=st.integers(0, 3000), H=st.integers(1, 40), W=st.integers(1, 40),
-       seed=st.integers(0, 2**16), dtype=st.sampled_from([torch.float32, torch.float64, torch.bfloat16]))
 @pytest.mark.cuda
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@given(B=st.integers(0, 3), C=st.integers(1, 20), N=st.integers(0, 3000), H=st.integers(1, 40), W=st.integers(1, 40),
+       seed=st.integers(0, 2**16), dtype=st.sampled_from([torch.float32, torch.float64, torch.bfloat16]))
 def test_property_cuda_matches_cpu(B, C, N, H, W, seed, dtype):
     g = torch.Generator().manual_seed(seed)
     pix = _pix(g, B, N, H * W)

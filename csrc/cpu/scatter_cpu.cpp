@@ -67,11 +67,12 @@ void scatter_cpu_impl(const T* features,    // [B, C, N]
   });
 }
 
-// out[b, c, n] = image[b, c, pix[b, n]] (divided by counts[b, pix] when given), 0 where pix == -1.
-template <typename T>
+// out[b, c, n] = image[b, c, pix[b, n]] (divided by counts[b, pix] when kDivide), 0 where pix == -1. The read is
+// clamped to pixel 0 and then masked, so the loop has no data-dependent branch.
+template <typename T, bool kDivide>
 void gather_cpu_impl(const T* image, int64_t sB, int64_t sC, int64_t sP,  // [B, C, P] strided
                      const int64_t* pix,     // [B, N]
-                     const int64_t* counts,  // [B, P] or nullptr
+                     const int64_t* counts,  // [B, P] (kDivide) or nullptr
                      int64_t B, int64_t C, int64_t N, int64_t P,
                      T* out) {               // [B, C, N]
   using A = at::opmath_type<T>;
@@ -83,13 +84,10 @@ void gather_cpu_impl(const T* image, int64_t sB, int64_t sC, int64_t sP,  // [B,
       T* o = out + row * N;
       for (int64_t n = 0; n < N; ++n) {
         const int64_t p = checked_pix(px[n], P);
-        if (p < 0) {
-          o[n] = T(0);
-        } else if (counts == nullptr) {
-          o[n] = img[p * sP];
-        } else {
-          o[n] = static_cast<T>(static_cast<A>(img[p * sP]) / A(counts[b * P + p]));
-        }
+        const int64_t q = p < 0 ? 0 : p;
+        T v = img[q * sP];
+        if (kDivide) v = static_cast<T>(static_cast<A>(v) / A(counts[b * P + q]));
+        o[n] = p < 0 ? T(0) : v;
       }
     }
   });
@@ -152,8 +150,14 @@ at::Tensor gather_cpu(const at::Tensor& image, const at::Tensor& pix, bool divid
   const std::vector<int64_t> counts = divide_by_count ? pixel_counts(px.data_ptr<int64_t>(), B, N, P)
                                                       : std::vector<int64_t>();
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, image.scalar_type(), "pointfusion::gather_cpu", [&] {
-    gather_cpu_impl<scalar_t>(img.tensor.data_ptr<scalar_t>(), img.sB, img.sC, img.sP, px.data_ptr<int64_t>(),
-                              divide_by_count ? counts.data() : nullptr, B, C, N, P, out.data_ptr<scalar_t>());
+    const scalar_t* src = img.tensor.data_ptr<scalar_t>();
+    if (divide_by_count) {
+      gather_cpu_impl<scalar_t, true>(src, img.sB, img.sC, img.sP, px.data_ptr<int64_t>(), counts.data(), B, C, N, P,
+                                      out.data_ptr<scalar_t>());
+    } else {
+      gather_cpu_impl<scalar_t, false>(src, img.sB, img.sC, img.sP, px.data_ptr<int64_t>(), nullptr, B, C, N, P,
+                                       out.data_ptr<scalar_t>());
+    }
   });
   return out;
 }
