@@ -85,7 +85,9 @@ file(GLOB PF_CPU_SOURCES CONFIGURE_DEPENDS csrc/*.cpp csrc/cpu/*.cpp)
 pybind11_add_module(_C MODULE ${PF_CPU_SOURCES})
 target_include_directories(_C PRIVATE csrc/include)
 target_link_libraries(_C PRIVATE ${TORCH_LIBRARIES})
-target_compile_options(_C PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wno-unused-function>)
+# -ffp-contract=off: no fused multiply-adds on the CPU, so results are bit-identical to the references on every
+# architecture (x86-64 never fuses without -mfma; aarch64 would).
+target_compile_options(_C PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wno-unused-function -ffp-contract=off>)
 
 if(PF_WITH_CUDA)
   # Kernels (.cu) see only CUDA headers and csrc/include: no ATen/c10/torch (house_style §4.1). They are a
