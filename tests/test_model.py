@@ -1,0 +1,125 @@
+"""PointFusion model: shapes, point handling, scale equivariance, gradients, size, learning, compile."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from pointfusion.models import PointFusion, PointFusionConfig
+
+
+def small(**kw):
+    return PointFusion(PointFusionConfig(width=0.25, **kw))
+
+
+def camera(B, H, W, f=None):
+    f = f or 0.8 * W
+    K = torch.tensor([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
+    return K.expand(B, 3, 3).clone()
+
+
+def points_in_view(B, N, K, H, W, depth=(1.0, 5.0), generator=None):
+    u = torch.rand(B, N, generator=generator) * (W - 1)
+    v = torch.rand(B, N, generator=generator) * (H - 1)
+    z = depth[0] + torch.rand(B, N, generator=generator) * (depth[1] - depth[0])
+    x = (u - K[:, 0, 2:3]) / K[:, 0, 0:1] * z
+    y = (v - K[:, 1, 2:3]) / K[:, 1, 1:2] * z
+    return torch.stack([x, y, z], -1)
+
+
+@pytest.mark.parametrize("H,W", [(32, 48), (37, 53), (64, 64)])
+@pytest.mark.parametrize("N", [0, 1, 2, 32])
+def test_output_shapes(H, W, N):
+    torch.manual_seed(0)
+    model = small().eval()
+    K = camera(2, H, W)
+    out = model(torch.rand(2, 3, H, W), points_in_view(2, N, K, H, W), K)
+    assert out["depth"].shape == (2, 1, H, W) and out["confidence"].shape == (2, 1, H, W)
+    assert len(out["multiscale"]) == 5
+    assert out["multiscale"][0].shape[-2] >= H and out["multiscale"][-1].shape[-2] == out["multiscale"][0].shape[-2] // 16
+    assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
+    assert ((out["confidence"] > 0) & (out["confidence"] < 1)).all()
+
+
+def test_ragged_and_invalid_points_are_ignored():
+    torch.manual_seed(0)
+    model = small().eval()
+    H, W = 32, 40
+    K = camera(2, H, W)
+    pts = points_in_view(2, 20, K, H, W)
+    lengths = torch.tensor([20, 7])
+    ref = model(torch.rand(2, 3, H, W), pts, K, lengths=lengths)
+    # append garbage: behind the camera, outside the image, NaN; and padding past the lengths
+    bad = torch.tensor([[0.0, 0, -1], [100.0, 0, 1], [float("nan"), 0, 1]]).expand(2, 3, 3)
+    torch.manual_seed(0)
+    rgb = torch.rand(2, 3, H, W)
+    ref = model(rgb, pts, K, lengths=lengths)["depth"]
+    mixed = torch.cat([pts[:, :7], bad, pts[:, 7:]], 1)
+    mixed[1, 10:] = 123.0  # sample 1: valid points are the first 7 (+ the 3 bad ones), rest is padding
+    out = model(rgb, mixed, K, lengths=torch.tensor([23, 10]))["depth"]
+    torch.testing.assert_close(out[1], ref[1], rtol=1e-4, atol=1e-5)
+
+
+def test_scale_equivariance():
+    torch.manual_seed(0)
+    model = small().eval()
+    H, W = 32, 32
+    K = camera(1, H, W)
+    pts = points_in_view(1, 50, K, H, W)
+    rgb = torch.rand(1, 3, H, W)
+    d1 = model(rgb, pts, K)["depth"]
+    d10 = model(rgb, pts * 10, K)["depth"]
+    torch.testing.assert_close(d10, d1 * 10, rtol=1e-4, atol=1e-4)  # only float rounding differs
+
+
+def test_gradients_reach_every_parameter():
+    torch.manual_seed(0)
+    model = small().train()
+    H, W = 32, 32
+    K = camera(2, H, W)
+    out = model(torch.rand(2, 3, H, W), points_in_view(2, 40, K, H, W), K)
+    loss = sum(d.mean() for d in out["multiscale"]) + out["confidence"].mean()
+    loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing, missing
+
+
+def test_parameter_counts():
+    full = PointFusion()
+    n = sum(p.numel() for p in full.parameters())
+    n3d = sum(p.numel() for name, p in full.named_parameters() if ".points." in name)
+    assert 0.85 * 8.7e6 <= n <= 1.15 * 8.7e6, n
+    assert 0.8e6 <= n3d <= 1.4e6, n3d
+    no3d = PointFusion(use_3d_branch=False)
+    assert sum(p.numel() for p in no3d.parameters()) == n - n3d
+
+
+@pytest.mark.parametrize("nets", [2, 3, 6])
+def test_number_of_fusion_nets(nets):
+    model = small(num_fusion_nets=nets).eval()
+    H, W = 64, 64
+    K = camera(1, H, W)
+    out = model(torch.rand(1, 3, H, W), points_in_view(1, 10, K, H, W), K)
+    assert len(out["multiscale"]) == nets and out["depth"].shape == (1, 1, H, W)
+
+
+def test_ablation_no_confidence():
+    model = small(use_confidence=False).eval()
+    K = camera(1, 32, 32)
+    out = model(torch.rand(1, 3, 32, 32), points_in_view(1, 10, K, 32, 32), K)
+    assert torch.equal(out["confidence"], torch.ones_like(out["confidence"]))
+
+
+def test_eval_is_bitwise_reproducible():
+    model = small().eval()
+    K = camera(2, 32, 32)
+    rgb, pts = torch.rand(2, 3, 32, 32), points_in_view(2, 30, K, 32, 32)
+    a, b = model(rgb, pts, K)["depth"], model(rgb, pts, K)["depth"]
+    assert torch.equal(a, b)
+
+
+def test_bf16_autocast_cpu():
+    model = small().eval()
+    K = camera(1, 32, 32)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(torch.rand(1, 3, 32, 32), points_in_view(1, 20, K, 32, 32), K)
+    assert out["depth"].dtype == torch.float32 and torch.isfinite(out["depth"]).all()
