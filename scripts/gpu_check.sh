@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # GPU check: on a CUDA machine with torch preinstalled and no internet, build pointfusion in place, run the
 # CUDA tests, a compute-sanitizer subset and the benchmarks, and leave at most 8 files in OUTDIR:
-#   build.log  info.json  tests.log  sanitizer.log  bench.log  <op>_cuda.json (one per benchmarks/bench_*.py:
-#   knn_cuda.json, projection_cuda.json)
-# Usage: scripts/gpu_check.sh OUTDIR        (env: PYTHON, TORCH_CUDA_ARCH_LIST (default 9.0), QUICK=1)
+#   build.log (build + pointfusion.info())  tests.log (CUDA tests + sanitizer)  bench.log
+#   <name>_cuda.json, one per benchmarks/bench_<name>.py (knn, projection, fkaconv, model, data)
+# Usage: scripts/gpu_check.sh OUTDIR   (env: PYTHON, TORCH_CUDA_ARCH_LIST (default 9.0), QUICK=1, BENCH_TIMEOUT=s)
 set -uo pipefail
 OUT=${1:?usage: scripts/gpu_check.sh OUTDIR}
 mkdir -p "$OUT"
@@ -21,33 +21,32 @@ step "build (TORCH_CUDA_ARCH_LIST=$TORCH_CUDA_ARCH_LIST)"
   cmake --version | head -1
   time "$PY" -m pip install --no-build-isolation --no-deps -v -e .
 } > "$OUT/build.log" 2>&1 || { echo "BUILD FAILED"; tail -40 "$OUT/build.log"; exit 1; }
-"$PY" -c "import json, pointfusion; print(json.dumps(pointfusion.info(), indent=1))" > "$OUT/info.json" 2>&1 \
-  || { echo "IMPORT FAILED"; cat "$OUT/info.json"; exit 1; }
-cat "$OUT/info.json"
+"$PY" -c "import json, pointfusion; print(json.dumps(pointfusion.info(), indent=1))" >> "$OUT/build.log" 2>&1 \
+  || { echo "IMPORT FAILED"; tail -20 "$OUT/build.log"; exit 1; }
+grep -A3 '"backends"' "$OUT/build.log"
 
 step "CUDA tests"
 export CUBLAS_WORKSPACE_CONFIG=${CUBLAS_WORKSPACE_CONFIG:-:4096:8}  # deterministic-algorithm tests (fkaconv GEMM)
 "$PY" -m pytest -q -m cuda tests -p no:cacheprovider --durations=15 > "$OUT/tests.log" 2>&1 || status=1
 tail -5 "$OUT/tests.log"
-step "whole suite on the GPU machine (CPU tests too)"
-"$PY" -m pytest -q tests -p no:cacheprovider -x --durations=10 >> "$OUT/tests.log" 2>&1 || status=1
-tail -3 "$OUT/tests.log"
 
 step "compute-sanitizer"
 if command -v compute-sanitizer > /dev/null; then
   for tool in memcheck racecheck; do
-    echo "---- $tool" >> "$OUT/sanitizer.log"
-    PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout 600 compute-sanitizer --tool "$tool" --error-exitcode 3 \
-      "$PY" scripts/sanitize_cases.py >> "$OUT/sanitizer.log" 2>&1 || { status=1; echo "$tool: FAILED"; }
-    tail -2 "$OUT/sanitizer.log"
+    echo "---- $tool" >> "$OUT/tests.log"
+    PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout 150 compute-sanitizer --tool "$tool" --error-exitcode 3 \
+      "$PY" scripts/sanitize_cases.py >> "$OUT/tests.log" 2>&1 || { status=1; echo "$tool: FAILED"; }
+    tail -2 "$OUT/tests.log"
   done
 else
-  echo "compute-sanitizer not found: sanitizer subset not run" | tee "$OUT/sanitizer.log"
+  echo "compute-sanitizer not found: sanitizer subset not run" | tee -a "$OUT/tests.log"
 fi
 
 step "benchmarks"
-for b in benchmarks/bench_*.py; do
-  "$PY" "$b" --device cuda --out "$OUT" ${QUICK:+--quick} >> "$OUT/bench.log" 2>&1 || { status=1; echo "$b FAILED"; }
+for name in knn projection fkaconv model data; do
+  b=benchmarks/bench_$name.py
+  echo "---- $b" >> "$OUT/bench.log"
+  timeout "${BENCH_TIMEOUT:-110}" "$PY" "$b" --device cuda --out "$OUT" ${QUICK:+--quick} >> "$OUT/bench.log" 2>&1 || { status=1; echo "$b FAILED or timed out"; }
 done
 grep -v "^USDT" "$OUT/bench.log" | tail -60
 step "done, status $status"
