@@ -123,3 +123,36 @@ def test_bf16_autocast_cpu():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = model(torch.rand(1, 3, 32, 32), points_in_view(1, 20, K, 32, 32), K)
     assert out["depth"].dtype == torch.float32 and torch.isfinite(out["depth"]).all()
+
+
+def test_small_model_fits_one_synthetic_sample():
+    # the learning test: 60 Adam steps of the small variant on one 32 x 48 synthetic frame with 48 points bring the
+    # depth RMSE to below 0.75 of its start (seen: 1.50 m -> 0.93 m on the 2-core CPU)
+    from pointfusion.data import SyntheticScenes, uniform_points
+    from pointfusion.losses import multiscale_loss
+
+    torch.manual_seed(0)
+    frame = SyntheticScenes("indoor", (32, 48)).render([7])
+    rgb, gt, K = frame["rgb"], frame["depth_exact"], frame["intrinsics"]
+    pts, lengths = uniform_points(gt, K, 48, generator=torch.Generator().manual_seed(0))
+    model = small().train()
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    valid = gt > 0
+    rmse = []
+    for _ in range(61):
+        out = model(rgb, pts, K, lengths=lengths)
+        loss = multiscale_loss(out["multiscale"], gt)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        rmse.append(float(((out["depth"].detach() - gt)[valid] ** 2).mean().sqrt()))
+    assert rmse[-1] < 0.75 * rmse[0], (rmse[0], rmse[-1])
+
+
+def test_compile_fullgraph():
+    model = small().eval()
+    K = camera(1, 32, 32)
+    rgb, pts = torch.rand(1, 3, 32, 32), points_in_view(1, 20, K, 32, 32)
+    eager = model(rgb, pts, K)["depth"]
+    compiled = torch.compile(model, fullgraph=True, backend="aot_eager")
+    torch.testing.assert_close(compiled(rgb, pts, K)["depth"], eager, rtol=1e-4, atol=1e-4)
