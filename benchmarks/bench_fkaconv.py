@@ -16,7 +16,7 @@ import copy
 
 import torch
 
-from common import Row, fits, floor_ms, median_ms, peak_mem_mb, print_table, write_json
+from common import Row, floor_ms, measure, print_table, write_json
 
 import pointfusion
 from pointfusion import reference
@@ -98,16 +98,7 @@ def run(device: str, quick: bool, out_dir):
                 if method == "pointfusion":
                     row.floor_ms = floor_ms(device, bytes_moved, flops)
                     row.extra = {"gflop": flops / 1e9}
-                if not fits(device, scratch):
-                    row.note = f"skipped: needs ~{scratch / 2**30:.1f} GiB"
-                else:
-                    try:
-                        row.median_ms = median_ms(fn, device)
-                        row.peak_mem_mb = peak_mem_mb(fn, device)
-                    except RuntimeError as err:  # e.g. out of memory: report it
-                        row.note = f"failed: {str(err).splitlines()[0][:80]}"
-                        if device == "cuda":
-                            torch.cuda.empty_cache()
+                measure(row, fn, device, scratch)
                 rows.append(row)
         del x, pos, support, idx
         if device == "cuda":

@@ -10,7 +10,7 @@ import importlib.util
 
 import torch
 
-from common import Row, fits, floor_ms, median_ms, peak_mem_mb, print_table, write_json
+from common import Row, floor_ms, measure, print_table, write_json
 from samples import ragged_clouds
 
 import pointfusion
@@ -98,16 +98,8 @@ def run(device: str, quick: bool, out_dir):
             row = Row(case=name, method=method, shape=shape, floor_ms=flo if method == "pointfusion" else None)
             if not applicable:
                 row.note = "no lengths support: n/a for ragged batches"
-            elif not fits(device, scratch):
-                row.note = f"skipped: needs ~{scratch / 2**30:.1f} GiB of scratch"
             else:
-                try:
-                    row.median_ms = median_ms(fn, device)
-                    row.peak_mem_mb = peak_mem_mb(fn, device)
-                except RuntimeError as err:  # e.g. out of memory: report it
-                    row.note = f"failed: {str(err).splitlines()[0][:80]}"
-                    if device == "cuda":
-                        torch.cuda.empty_cache()
+                measure(row, fn, device, scratch)
             rows.append(row)
         del q, p
         if device == "cuda":

@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from common import Row, fits, floor_ms, median_ms, peak_mem_mb, print_table, write_json
+from common import Row, floor_ms, measure, print_table, write_json
 from samples import camera, scene_points
 
 import pointfusion
@@ -107,16 +107,7 @@ def run(device: str, quick: bool, out_dir):
             for method, fn, scratch in (("pointfusion", ours, 0), ("reference", ref, ref_scratch)):
                 row = Row(case=case, method=method, shape=shape,
                           floor_ms=floor_ms(device, bytes_moved, 0.0) if method == "pointfusion" else None)
-                if not fits(device, scratch):
-                    row.note = f"skipped: needs ~{scratch / 2**30:.1f} GiB of scratch"
-                else:
-                    try:
-                        row.median_ms = median_ms(fn, device)
-                        row.peak_mem_mb = peak_mem_mb(fn, device)
-                    except RuntimeError as err:  # e.g. out of memory: report it
-                        row.note = f"failed: {str(err).splitlines()[0][:80]}"
-                        if device == "cuda":
-                            torch.cuda.empty_cache()
+                measure(row, fn, device, scratch)
                 rows.append(row)
         del inputs
         if device == "cuda":

@@ -30,20 +30,8 @@ void project_points_cpu_impl(const T* points,      // [B, N, 3]
   at::parallel_for(0, B * N, 4096, [&](int64_t begin, int64_t end) {
     for (int64_t i = begin; i < end; ++i) {
       const int64_t b = i / N, n = i % N;
-      const T* p = points + i * 3;
-      const bool valid = (lengths == nullptr || n < lengths[b]) && pf_isfinite(p[0]) && pf_isfinite(p[1]) &&
-                         pf_isfinite(p[2]);
-      if (!valid) {
-        pix[i] = -1;
-        uv[2 * i] = uv[2 * i + 1] = depth[i] = T(0);
-        continue;
-      }
-      T u, v, z;
-      project_point(p, K + b * k_stride, E == nullptr ? nullptr : E + b * e_stride, u, v, z);
-      uv[2 * i] = u;
-      uv[2 * i + 1] = v;
-      depth[i] = z;
-      pix[i] = z > T(0) ? pixel_index(u, v, H, W) : -1;
+      project_one(points + i * 3, lengths == nullptr || n < lengths[b], K + b * k_stride,
+                  E == nullptr ? nullptr : E + b * e_stride, H, W, pix + i, uv + 2 * i, depth + i);
     }
   });
 }

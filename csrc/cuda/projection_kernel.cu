@@ -48,20 +48,8 @@ __global__ void project_points_kernel(const T* __restrict__ points,       // [B,
                                       T* __restrict__ depth) {            // [B, N]
   for (int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; i < B * N; i += int64_t(gridDim.x) * blockDim.x) {
     const int64_t b = i / N, n = i - b * N;
-    const T* p = points + i * 3;
-    const bool valid = (lengths == nullptr || n < lengths[b]) && pf_isfinite(p[0]) && pf_isfinite(p[1]) &&
-                       pf_isfinite(p[2]);
-    if (!valid) {
-      pix[i] = -1;
-      uv[2 * i] = uv[2 * i + 1] = depth[i] = T(0);
-      continue;
-    }
-    T u, v, z;
-    project_point(p, intrinsics + b * k_stride, extrinsics == nullptr ? nullptr : extrinsics + b * e_stride, u, v, z);
-    uv[2 * i] = u;
-    uv[2 * i + 1] = v;
-    depth[i] = z;
-    pix[i] = z > T(0) ? pixel_index(u, v, H, W) : -1;
+    project_one(points + i * 3, lengths == nullptr || n < lengths[b], intrinsics + b * k_stride,
+                extrinsics == nullptr ? nullptr : extrinsics + b * e_stride, H, W, pix + i, uv + 2 * i, depth + i);
   }
 }
 

@@ -102,6 +102,25 @@ PF_HOST_DEVICE inline int64_t pixel_index(T u, T v, int64_t H, int64_t W) {
   return int64_t(fv) * W + int64_t(fu);
 }
 
+// Projects point i = (b, n) of a padded cloud: writes its pixel (-1 for padding, a non-finite coordinate, z <= 0 or
+// outside the grid), uv and depth (0 for padding and non-finite points). The whole per-point rule, shared by the
+// CPU and CUDA kernels so the two cannot drift apart.
+template <typename T>
+PF_HOST_DEVICE inline void project_one(const T* p, bool in_length, const T* K, const T* E, int64_t H, int64_t W,
+                                       int64_t* pix, T* uv, T* depth) {
+  if (!(in_length && pf_isfinite(p[0]) && pf_isfinite(p[1]) && pf_isfinite(p[2]))) {
+    *pix = -1;
+    uv[0] = uv[1] = *depth = T(0);
+    return;
+  }
+  T u, v, z;
+  project_point(p, K, E, u, v, z);
+  uv[0] = u;
+  uv[1] = v;
+  *depth = z;
+  *pix = z > T(0) ? pixel_index(u, v, H, W) : -1;
+}
+
 // A depth a sparse depth map can hold: finite and > 0 (0 marks an empty pixel, as in KITTI's PNGs).
 template <typename T>
 PF_HOST_DEVICE inline bool depth_ok(T d) {
