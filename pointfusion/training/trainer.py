@@ -1,0 +1,586 @@
+"""The training loop: paper recipe, exact resume, torchrun + DDP, atomic checkpoints, CSV/TensorBoard logs.
+
+One step = one global batch of ``batch_size x world_size`` consecutive samples of the training stream
+(:mod:`pointfusion.training.data`); an epoch = ``epoch_samples`` samples, and a step belongs to the epoch of its
+first sample. The learning rate is set per epoch (:class:`PaperLRDecay`). At the end of each epoch the model is
+validated and a checkpoint is written; also every ``checkpoint.every_steps`` steps and when the run stops (end,
+``max_steps``, ``max_minutes``, SIGTERM/SIGINT).
+
+**Exact resume.** A checkpoint holds the float32 weights, Adam's state, the scheduler, the RNG states (torch CPU
+and CUDA, numpy, python) and the stream position (the next sample index). Data depends only on the sample index,
+so an interrupted run resumed from its checkpoint ends with bitwise the same weights as an uninterrupted one (on
+the same device type, world size and thread count; tested on the CPU).
+
+**Distributed.** Under ``torchrun`` (``RANK``, ``LOCAL_RANK``, ``WORLD_SIZE`` in the environment; never a
+``--local-rank`` argument) each process joins the process group (NCCL on CUDA, gloo on the CPU), takes
+``cuda:LOCAL_RANK``, and trains a DDP-wrapped copy; batch norms become SyncBatchNorm on CUDA. Rank 0 alone
+validates, logs and writes checkpoints (from the unwrapped module, so keys have no ``module.`` prefix); the others
+wait at a barrier. Stopping (time budget, signals) is agreed by all ranks each step.
+
+All ops go through ``pointfusion.ops``, so ``POINTFUSION_USE_REFERENCE=1`` / ``pointfusion.set_use_reference``
+trains on the pure-PyTorch references where a kernel is missing or slow.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import random
+import signal
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .. import checkpoint as ckpt
+from .config import RUN_LENGTH_KEYS, TrainConfig, config_diff, config_from_dict, config_to_dict
+from .data import StreamBatchSampler, SyntheticFrames, SyntheticTrainingStream, collate, draw_points, mix_seed
+
+__all__ = ["Trainer", "PaperLRDecay", "paper_lr", "build_model", "DistInfo"]
+
+
+# ---- learning-rate schedule --------------------------------------------------------------------------------------
+class PaperLRDecay:
+    """LR factor of epoch e: 1 before ``start``, then ``decay ** ((e - start) // every + 1)``.
+
+    With the paper's (0.94, 5, 10): epochs 0-9 x1, 10-14 x0.94, 15-19 x0.94^2, ... A callable object (not a
+    lambda) so that ``LambdaLR.state_dict()`` stores its settings.
+    """
+
+    def __init__(self, decay: float = 0.94, every: int = 5, start: int = 10):
+        self.decay, self.every, self.start = float(decay), int(every), int(start)
+
+    def __call__(self, epoch: int) -> float:
+        if epoch < self.start:
+            return 1.0
+        return self.decay ** ((epoch - self.start) // self.every + 1)
+
+
+def paper_lr(epoch: int, base: float = 1.2e-4, decay: float = 0.94, every: int = 5, start: int = 10) -> float:
+    """The learning rate of (0-based) ``epoch`` under :class:`PaperLRDecay`."""
+    return base * PaperLRDecay(decay, every, start)(epoch)
+
+
+# ---- model ---------------------------------------------------------------------------------------------------------
+def build_model(model_cfg: Dict[str, Any]) -> nn.Module:
+    """A :class:`pointfusion.models.PointFusion` from a dict of :class:`PointFusionConfig` fields."""
+    from ..models import PointFusion, PointFusionConfig
+
+    names = {f.name for f in dataclasses.fields(PointFusionConfig)}
+    unknown = sorted(set(model_cfg) - names)
+    if unknown:
+        raise ValueError(f"model: unknown PointFusionConfig field(s) {unknown}; valid: {sorted(names)}")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in model_cfg.items()}
+    return PointFusion(PointFusionConfig(**kw))
+
+
+def model_config_dict(model: nn.Module, fallback: Dict[str, Any]) -> Dict[str, Any]:
+    """The model's config as JSON types (``model.config`` when it is a dataclass, else ``fallback``)."""
+    cfg = getattr(model, "config", None)
+    d = dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(fallback)
+    return json.loads(json.dumps(d))
+
+
+# ---- distributed -----------------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class DistInfo:
+    """This process's place in a torchrun job (rank 0 of 1 without torchrun)."""
+
+    rank: int = 0
+    local_rank: int = 0
+    world_size: int = 1
+
+    @classmethod
+    def from_env(cls) -> "DistInfo":
+        try:
+            return cls(int(os.environ.get("RANK", 0)), int(os.environ.get("LOCAL_RANK", 0)),
+                       int(os.environ.get("WORLD_SIZE", 1)))
+        except ValueError as e:
+            raise ValueError(f"pointfusion train: RANK/LOCAL_RANK/WORLD_SIZE must be integers ({e})") from e
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        return self.world_size > 1
+
+
+def _pick_device(name: str, info: DistInfo) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise RuntimeError(f"pointfusion train: device={name!r} but CUDA is not available "
+                               f"(torch {torch.__version__}, CUDA build {torch.version.cuda})")
+        if info.distributed or name == "cuda":
+            return torch.device("cuda", info.local_rank if info.distributed else torch.cuda.current_device())
+        return torch.device(name)
+    return torch.device("cpu")
+
+
+# ---- RNG state (weights_only-safe containers) ------------------------------------------------------------------------
+def _rng_state() -> dict:
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    return {"torch": torch.get_rng_state(),
+            "cuda": list(torch.cuda.get_rng_state_all()) if torch.cuda.is_available() else [],
+            "numpy": {"kind": np_state[0], "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+                      "pos": int(np_state[2]), "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+            "python": {"version": py_state[0], "state": list(py_state[1]), "gauss_next": py_state[2]}}
+
+
+def _set_rng_state(s: dict) -> None:
+    torch.set_rng_state(s["torch"])
+    if s["cuda"] and torch.cuda.is_available() and len(s["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(s["cuda"])
+    n = s["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    p = s["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
+
+
+# ---- logs ------------------------------------------------------------------------------------------------------------
+class _CsvLog:
+    """Append-only CSV with a header; on resume, rows after the resumed step are dropped (they were logged by the
+    interrupted run after its last checkpoint and are about to be redone)."""
+
+    def __init__(self, path: Path, fields: List[str], resume_step: Optional[int]):
+        self.path, self.fields = path, fields
+        rows = []
+        if resume_step is not None and path.is_file():
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows({k: r.get(k, "") for k in fields} for r in rows)
+
+    def write(self, row: dict) -> None:
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self.fields).writerow({k: row.get(k, "") for k in self.fields})
+
+
+def _tensorboard(path: Path, wanted: bool):
+    if not wanted:
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        print("pointfusion train: TensorBoard logging off (pip install tensorboard to turn it on); "
+              "CSV logs are written either way", file=sys.stderr)
+        return None
+    return SummaryWriter(str(path))
+
+
+def _progress_bar(total: int, initial: int, wanted: bool):
+    if not wanted:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, file=sys.stderr)
+
+
+# ---- trainer ---------------------------------------------------------------------------------------------------------
+class Trainer:
+    """Trains a depth model with the paper's recipe (see the module docstring).
+
+    Args:
+        config: the resolved :class:`TrainConfig`.
+        model: the model to train (default: ``PointFusion`` built from ``config.model``). Its forward must be
+            ``forward(rgb [B,3,H,W], points [B,N,3], intrinsics [B,3,3], *, lengths [B]) -> dict`` with
+            ``multiscale``, a list of [B, 1, H_s, W_s] depth maps finest first (H_0, W_0 >= H, W).
+        train_data: the training stream, a map-style dataset over sample indices 0, 1, 2, ... (default
+            :class:`SyntheticTrainingStream`); items as that class's.
+        val_data: the validation frames (default :class:`SyntheticFrames` of the ``val`` split), items with
+            ``rgb``, ``depth``, ``intrinsics``; points are drawn per ``config.data.val_points`` count with fixed
+            seeds, so every validation sees the same inputs.
+        resume: a checkpoint to continue from (directory, or a run folder: its latest checkpoint).
+
+    Call :meth:`fit`, then :meth:`close` (or use it as a context manager). Rank 0 writes under
+    ``config.output_dir``: ``config.json``, ``train_log.csv``, ``val_log.csv``, ``checkpoints/``,
+    ``tensorboard/``.
+    """
+
+    def __init__(self, config: TrainConfig, *, model: Optional[nn.Module] = None, train_data=None, val_data=None,
+                 resume=None):
+        config.validate_values()
+        self.cfg = config
+        self.info = DistInfo.from_env()
+        self._own_group = False
+        self.device = _pick_device(config.device, self.info)
+        if self.info.distributed and not dist.is_initialized():
+            if self.device.type == "cuda":
+                torch.cuda.set_device(self.device)
+            dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+            self._own_group = True
+        self.out = Path(config.output_dir)
+        self.global_batch = config.batch_size * self.info.world_size
+        torch.manual_seed(config.seed)  # the same initial weights on every rank (DDP broadcasts rank 0's anyway)
+        model = model if model is not None else build_model(config.model)
+        self.model_config = model_config_dict(model, config.model)
+        if self.info.distributed and self.device.type == "cuda":
+            model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        self.model = model.to(self.device)
+        o = config.optim
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=o.lr, betas=tuple(o.betas), eps=o.eps,
+                                          weight_decay=o.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, PaperLRDecay(o.lr_decay, o.lr_decay_every, o.lr_decay_start))
+        self.amp = config.amp == "bf16" or (config.amp == "auto" and self.device.type == "cuda")
+        self.step = 0
+        self.samples_seen = 0
+        self.train_seconds = 0.0
+        render_dev = self.device if config.data.render_device == "train" else "cpu"
+        self.train_data = train_data if train_data is not None else SyntheticTrainingStream(
+            config.data, seed=config.seed, device=render_dev)
+        self.val_data = val_data if val_data is not None else SyntheticFrames(
+            config.data, split="val", num=config.data.val_samples, device=render_dev)
+        self.resumed_from: Optional[Path] = None
+        if resume is not None:
+            self.load_checkpoint(resume)
+        self.ddp = self.model
+        if self.info.distributed:
+            self.ddp = nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=config.find_unused_parameters)
+        self._stop_signal: Optional[int] = None
+
+    # ---- context manager -------------------------------------------------------------------------------------
+    def __enter__(self) -> "Trainer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Leaves the process group if this trainer created it."""
+        if self._own_group and dist.is_initialized():
+            dist.destroy_process_group()
+            self._own_group = False
+
+    # ---- properties ------------------------------------------------------------------------------------------
+    @property
+    def epoch(self) -> int:
+        """The epoch of the next step (0-based)."""
+        return self.samples_seen // self.cfg.epoch_samples
+
+    @property
+    def total_steps(self) -> int:
+        """Steps of the whole run: enough global batches to cover ``epochs x epoch_samples``, or ``max_steps``."""
+        n = math.ceil(self.cfg.epochs * self.cfg.epoch_samples / self.global_batch)
+        return min(n, self.cfg.max_steps) if self.cfg.max_steps else n
+
+    def lr(self) -> float:
+        return self.optimizer.param_groups[0]["lr"]
+
+    # ---- data ------------------------------------------------------------------------------------------------
+    def _batches(self):
+        sampler = StreamBatchSampler(self.samples_seen, self.cfg.batch_size, self.info.rank, self.info.world_size)
+        workers = self.cfg.data.num_workers if self.cfg.data.render_device == "cpu" else 0
+        if workers == 0:
+            for indices in sampler:
+                yield collate(self.train_data.__getitems__(indices) if hasattr(self.train_data, "__getitems__")
+                              else [self.train_data[i] for i in indices])
+        else:
+            loader = torch.utils.data.DataLoader(self.train_data, batch_sampler=sampler, num_workers=workers,
+                                                 collate_fn=collate, pin_memory=self.device.type == "cuda",
+                                                 persistent_workers=False, prefetch_factor=2)
+            yield from loader
+
+    def _to_device(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
+        return {k: v.to(self.device, non_blocking=True) if isinstance(v, Tensor) else v for k, v in batch.items()}
+
+    # ---- one step --------------------------------------------------------------------------------------------
+    def _gammas(self, n: int) -> List[float]:
+        from ..losses import DEFAULT_GAMMAS
+
+        g = list(self.cfg.loss.gammas) or list(DEFAULT_GAMMAS)
+        while len(g) < n:
+            g.append(g[-1] / 2)
+        return g[:n]
+
+    def loss(self, out: dict, depth: Tensor) -> Tensor:
+        """Multi-scale Hu loss of a model output against GT depth [B, 1, H, W] (0 = hole), padded to the
+        prediction's grid (the model pads its input bottom/right to its stride)."""
+        from ..losses import multiscale_loss
+
+        preds = out["multiscale"]
+        H0, W0 = preds[0].shape[-2:]
+        gt = F.pad(depth, (0, W0 - depth.shape[-1], 0, H0 - depth.shape[-2]))
+        lc = self.cfg.loss
+        return multiscale_loss(preds, gt, gammas=self._gammas(len(preds)), alpha=lc.alpha, lam=lc.lam, mu=lc.mu)
+
+    def train_step(self, batch: Dict[str, Tensor]) -> Tensor:
+        """Forward, backward and optimizer step on one batch; returns the (detached) loss."""
+        self.ddp.train()
+        b = self._to_device(batch)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
+            out = self.ddp(b["rgb"], b["points"], b["intrinsics"], lengths=b["lengths"])
+        loss = self.loss(out, b["depth"])
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.cfg.optim.grad_clip > 0:
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.optim.grad_clip)
+        self.optimizer.step()
+        return loss.detach()
+
+    def _sync_epoch(self) -> None:
+        """Steps the per-epoch scheduler up to the epoch of the next step."""
+        while self.scheduler.last_epoch < self.epoch:
+            self.scheduler.step()
+
+    # ---- validation ------------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def validate(self) -> Dict[int, Dict[str, float]]:
+        """Metrics on the validation frames at each ``data.val_points`` count (rank 0's model; metres).
+
+        Returns:
+            ``{count: {"rmse", "mae", "rel", "delta1", "n_images"}}`` (NYU protocol: per-image metrics averaged over
+            images), or {} without validation frames.
+        """
+        from ..metrics import MetricAccumulator
+
+        if len(self.val_data) == 0:
+            return {}
+        self.model.eval()
+        results = {}
+        frames = [self.val_data[i] for i in range(len(self.val_data))]
+        for count in self.cfg.data.val_points:
+            acc = MetricAccumulator.nyu()
+            for start in range(0, len(frames), self.cfg.batch_size):
+                items = []
+                for i, fr in enumerate(frames[start:start + self.cfg.batch_size], start):
+                    gen = torch.Generator().manual_seed(mix_seed(0xFA1, i, count))
+                    items.append(dict(fr, points=draw_points(self.cfg.data.val_pattern, fr, count, gen).float()))
+                b = self._to_device(collate(items))
+                with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
+                    out = self.model(b["rgb"], b["points"], b["intrinsics"], lengths=b["lengths"])
+                acc.update(out["depth"].float(), b["depth"])
+            m = acc.mean_over_images()
+            results[int(count)] = {k: m[k] for k in ("rmse", "mae", "rel", "delta1", "n_images")}
+        self.model.train()
+        return results
+
+    # ---- checkpoints -----------------------------------------------------------------------------------------
+    def _progress(self) -> dict:
+        return {"step": self.step, "samples_seen": self.samples_seen, "epoch": self.epoch,
+                "next_sample": self.samples_seen, "train_seconds": round(self.train_seconds, 3),
+                "world_size": self.info.world_size, "global_batch": self.global_batch}
+
+    def save_checkpoint(self) -> Optional[Path]:
+        """Writes ``checkpoints/step_XXXXXXXX/`` (rank 0; every rank must call it, they meet at a barrier).
+
+        Returns:
+            The checkpoint directory on rank 0, None on the other ranks.
+        """
+        path = None
+        if self.info.is_main:
+            path = self._write_checkpoint()
+        if self.info.distributed:
+            dist.barrier()
+        return path
+
+    def _write_checkpoint(self) -> Path:
+        from .. import __version__
+
+        c = self.cfg.checkpoint
+        max_bytes = int(c.shard_mib * (1 << 20)) if c.shard_mib else None
+        wdtype = ckpt.dtype_from_name(c.weights_dtype, "checkpoint.weights_dtype")
+        state = ckpt.strip_prefixes(self.model.state_dict())
+        meta = {"model_config": self.model_config, "progress": self._progress(), "pointfusion": __version__,
+                "torch": torch.__version__}
+        parts: Dict[str, Any] = {
+            "config.json": json.dumps(config_to_dict(self.cfg), indent=1) + "\n",
+            "model": lambda d: ckpt.save_tensors(d, "model", state, max_shard_bytes=max_bytes,
+                                                 dtype=None if wdtype == torch.float32 else wdtype, metadata=meta),
+        }
+        if c.training_state:
+            opt = self.optimizer.state_dict()
+            flat, extra = {}, {}
+            for pid, st in opt["state"].items():
+                for k, v in st.items():
+                    if isinstance(v, Tensor):
+                        flat[f"{pid}.{k}"] = v
+                    else:
+                        extra[f"{pid}.{k}"] = v
+            parts["optimizer"] = lambda d: ckpt.save_tensors(d, "optimizer", flat, max_shard_bytes=max_bytes)
+            if wdtype != torch.float32:
+                parts["master"] = lambda d: ckpt.save_tensors(d, "master", state, max_shard_bytes=max_bytes)
+            parts["training_state.pt"] = {
+                "format": ckpt.FORMAT, "progress": self._progress(),
+                "optimizer": {"param_groups": opt["param_groups"], "extra": extra},
+                "scheduler": self.scheduler.state_dict(), "rng": _rng_state(), "config": config_to_dict(self.cfg)}
+        return ckpt.write_checkpoint_dir(self.out / "checkpoints", f"step_{self.step:08d}", parts,
+                                         keep_last=c.keep_last)
+
+    def load_checkpoint(self, path) -> None:
+        """Restores weights, optimizer, scheduler, RNG states and the stream position from a checkpoint.
+
+        Without a training state (``checkpoint.training_state=false``), restores the weights and the position and
+        restarts Adam (a warning says so). Raises :class:`pointfusion.checkpoint.CheckpointError` on a corrupt
+        checkpoint and ValueError when the checkpoint's config differs from this run's in a key that changes the
+        result (those of :data:`RUN_LENGTH_KEYS` may differ).
+        """
+        d = ckpt.resolve_checkpoint(path)
+        saved = config_from_dict(json.loads((d / "config.json").read_text()), source=f"{d / 'config.json'}")
+        diff = {k: v for k, v in config_diff(saved, self.cfg).items() if k not in RUN_LENGTH_KEYS}
+        if diff:
+            lines = "; ".join(f"{k}: checkpoint {a!r}, now {b!r}" for k, (a, b) in diff.items())
+            raise ValueError(f"pointfusion train --resume {d}: the config differs from the checkpoint's in keys "
+                             f"that change the result ({lines}); resume with the checkpoint's config (only "
+                             f"{', '.join(RUN_LENGTH_KEYS)} may change)")
+        ts_path = d / "training_state.pt"
+        if ts_path.is_file():
+            ts = torch.load(ts_path, map_location="cpu", weights_only=True)
+            if ts["progress"]["world_size"] != self.info.world_size:
+                warnings.warn(f"resuming a run of world size {ts['progress']['world_size']} with "
+                              f"{self.info.world_size} processes: training continues, but not bitwise as the "
+                              "original run would have", RuntimeWarning, stacklevel=2)
+            stem = "master" if (d / "master.index.json").is_file() else "model"
+            weights, _ = ckpt.load_tensors(d, stem)
+            self.model.load_state_dict(weights)
+            flat, _ = ckpt.load_tensors(d, "optimizer")
+            state: Dict[int, dict] = {}
+            for key, v in list(flat.items()) + list(ts["optimizer"]["extra"].items()):
+                pid, name = key.split(".", 1)
+                state.setdefault(int(pid), {})[name] = v
+            self.optimizer.load_state_dict({"state": state, "param_groups": ts["optimizer"]["param_groups"]})
+            self.scheduler.load_state_dict(ts["scheduler"])
+            _set_rng_state(ts["rng"])
+            progress = ts["progress"]
+        else:
+            weights, index = ckpt.load_tensors(d, "model")
+            self.model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})
+            progress = index["metadata"]["progress"]
+            warnings.warn(f"checkpoint {d} has no training state: resuming from its weights and data position "
+                          "with a fresh optimizer (not an exact continuation)", RuntimeWarning, stacklevel=2)
+        self.step, self.samples_seen = int(progress["step"]), int(progress["samples_seen"])
+        self.train_seconds = float(progress.get("train_seconds", 0.0))
+        self._sync_epoch()
+        self.resumed_from = d
+
+    # ---- stopping --------------------------------------------------------------------------------------------
+    def _on_signal(self, signum, frame) -> None:
+        self._stop_signal = signum
+
+    def _agree(self, flag: bool) -> bool:
+        """True on every rank when ``flag`` is True on any rank."""
+        if not self.info.distributed:
+            return flag
+        t = torch.tensor([1 if flag else 0], device=self.device)
+        dist.all_reduce(t, op=dist.ReduceOp.MAX)
+        return bool(t.item())
+
+    # ---- the loop --------------------------------------------------------------------------------------------
+    def fit(self) -> dict:
+        """Trains until the run is complete or stopped; writes a checkpoint at every epoch end and at the stop.
+
+        Returns:
+            dict with ``step``, ``samples_seen``, ``epoch``, ``stopped`` (``"done"``, ``"max_steps"``,
+            ``"max_minutes"`` or ``"signal"``), ``checkpoint`` (path on rank 0), ``last_loss`` and ``val`` (the last
+            validation metrics).
+        """
+        cfg, main = self.cfg, self.info.is_main
+        if main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            ckpt.atomic_write_text(self.out / "config.json", json.dumps(config_to_dict(cfg), indent=1) + "\n")
+        resume_step = self.step if self.resumed_from is not None else None
+        train_log = _CsvLog(self.out / "train_log.csv", ["step", "epoch", "samples", "lr", "loss", "samples_per_s",
+                                                         "seconds"], resume_step) if main else None
+        val_log = _CsvLog(self.out / "val_log.csv", ["step", "epoch", "samples", "points", "rmse", "mae", "rel",
+                                                     "delta1", "n_images"], resume_step) if main else None
+        tb = _tensorboard(self.out / "tensorboard", cfg.tensorboard) if main else None
+        bar = _progress_bar(self.total_steps, self.step, cfg.progress) if main else None
+        old_handlers = {}
+        if threading.current_thread() is threading.main_thread():  # signal handlers only work there
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                old_handlers[sig] = signal.signal(sig, self._on_signal)
+        t_start = time.monotonic()
+        stopped, last_ckpt, val, last_loss = "done", None, {}, float("nan")
+        loss_sum = torch.zeros((), device=self.device)
+        n_logged, t_log = 0, time.monotonic()
+        saved_at = -1
+        batches = self._batches()
+        try:
+            while self.step < self.total_steps:
+                self._sync_epoch()
+                epoch = self.epoch
+                t0 = time.monotonic()
+                loss = self.train_step(next(batches))
+                self.step += 1
+                self.samples_seen += self.global_batch
+                self.train_seconds += time.monotonic() - t0
+                loss_sum += loss
+                n_logged += 1
+                if main and (self.step % cfg.log_every == 0 or self.step == self.total_steps):
+                    last_loss = float(loss_sum) / n_logged
+                    dt = time.monotonic() - t_log
+                    row = {"step": self.step, "epoch": epoch, "samples": self.samples_seen, "lr": f"{self.lr():.6g}",
+                           "loss": f"{last_loss:.6f}", "samples_per_s": f"{n_logged * self.global_batch / dt:.2f}",
+                           "seconds": f"{self.train_seconds:.1f}"}
+                    train_log.write(row)
+                    if tb is not None:
+                        tb.add_scalar("train/loss", last_loss, self.step)
+                        tb.add_scalar("train/lr", self.lr(), self.step)
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{last_loss:.4f}", epoch=epoch)
+                    loss_sum.zero_()
+                    n_logged, t_log = 0, time.monotonic()
+                if bar is not None:
+                    bar.update(1)
+                epoch_done = self.epoch > epoch
+                if epoch_done and cfg.validate:
+                    if main:
+                        val = self.validate()
+                        for count, m in val.items():
+                            val_log.write(dict(m, step=self.step, epoch=epoch, samples=self.samples_seen,
+                                               points=count))
+                            if tb is not None:
+                                for k in ("rmse", "mae", "rel", "delta1"):
+                                    tb.add_scalar(f"val/{k}@{count}", m[k], self.step)
+                        if bar is not None and val:
+                            bar.write(f"epoch {epoch}: " + ", ".join(f"rmse@{c}={m['rmse']:.4f}"
+                                                                     for c, m in val.items()))
+                    if self.info.distributed:
+                        dist.barrier()
+                over_time = cfg.max_minutes > 0 and time.monotonic() - t_start > cfg.max_minutes * 60
+                stop = self._agree(over_time or self._stop_signal is not None)
+                periodic = cfg.checkpoint.every_steps and self.step % cfg.checkpoint.every_steps == 0
+                if epoch_done or periodic or stop or self.step == self.total_steps:
+                    last_ckpt = self.save_checkpoint()
+                    saved_at = self.step
+                if stop:
+                    stopped = "signal" if self._stop_signal is not None else "max_minutes"
+                    break
+            else:
+                if cfg.max_steps and self.step >= cfg.max_steps and \
+                        self.step < math.ceil(cfg.epochs * cfg.epoch_samples / self.global_batch):
+                    stopped = "max_steps"
+            if saved_at != self.step:
+                last_ckpt = self.save_checkpoint()
+        finally:
+            batches.close()  # shuts the DataLoader workers down
+            for sig, h in old_handlers.items():
+                signal.signal(sig, h)
+            if bar is not None:
+                bar.close()
+            if tb is not None:
+                tb.close()
+        return {"step": self.step, "samples_seen": self.samples_seen, "epoch": self.epoch, "stopped": stopped,
+                "checkpoint": str(last_ckpt) if last_ckpt is not None else None, "last_loss": last_loss,
+                "val": val}
