@@ -43,9 +43,10 @@ FORMAT = "pointfusion-checkpoint"
 VERSION = 1
 LATEST = "latest.json"
 # Bytes a torch.save zip archive adds around the tensor data: per-record headers and 64-byte alignment, the
-# pickle, the central directory. Measured at about 300 B per tensor + 1 KiB; the margins are generous.
-_PER_TENSOR_OVERHEAD = 1024
-_PER_FILE_OVERHEAD = 16 * 1024
+# pickle, the central directory. Measured (torch 2.13) at about 300 B per tensor + 1.6 KiB per file, plus up to 63 B
+# of alignment per tensor; the margins below are about 2x that, and every written shard is checked anyway.
+_PER_TENSOR_OVERHEAD = 640
+_PER_FILE_OVERHEAD = 4096
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 

@@ -403,7 +403,7 @@ def _check_config(cfg: TrainConfig, source: str = "config") -> None:
     need(cfg.loss.alpha > 0, "loss.alpha", "> 0", cfg.loss.alpha)
     need(c.every_steps >= 0, "checkpoint.every_steps", ">= 0", c.every_steps)
     need(c.keep_last >= 0, "checkpoint.keep_last", ">= 0", c.keep_last)
-    need(c.shard_mib == 0 or c.shard_mib >= 0.1, "checkpoint.shard_mib", "0 (no sharding) or >= 0.1", c.shard_mib)
+    need(c.shard_mib >= 0, "checkpoint.shard_mib", ">= 0 (0: no sharding)", c.shard_mib)
     need(c.weights_dtype in ("float32", "bfloat16"), "checkpoint.weights_dtype", "'float32' or 'bfloat16'",
          c.weights_dtype)
     need(cfg.batch_size >= 1, "batch_size", ">= 1", cfg.batch_size)

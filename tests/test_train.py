@@ -1,0 +1,255 @@
+"""Trainer mechanics: LR schedule, config files + overrides, checkpoints (atomic, weights_only, sharded, SHA-256),
+exact resume, stopping on a signal. Uses the test stand-ins (tests/train_standins.py) for speed; the real model
+and synthetic data run in test_train_real.py."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from train_standins import StandInDepthModel, StandInStream  # noqa: E402
+
+from pointfusion import checkpoint as ckpt  # noqa: E402
+from pointfusion.training import (PaperLRDecay, TrainConfig, Trainer, apply_overrides, config_from_dict,  # noqa: E402
+                                  config_to_dict, load_config, paper_lr)
+
+
+def make_cfg(out, *extra):
+    base = [f"output_dir={out}", "batch_size=3", "epoch_samples=10", "epochs=2", "validate=false",
+            "data.num_workers=0", "progress=false", "log_every=1", "tensorboard=false", "checkpoint.keep_last=0"]
+    return apply_overrides(TrainConfig(), base + list(extra))
+
+
+def run(cfg, resume=None, data=None):
+    torch.manual_seed(0)  # the same initial weights in every run (DataLoader workers consume the global RNG)
+    with Trainer(cfg, model=StandInDepthModel(), train_data=data or StandInStream(), val_data=[],
+                 resume=resume) as tr:
+        summary = tr.fit()
+        return tr, summary
+
+
+def assert_same_state(a: dict, b: dict):
+    assert list(a) == list(b)
+    for k in a:
+        assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
+
+
+# ---- LR schedule -------------------------------------------------------------------------------------------------
+def test_paper_lr_values():
+    base = 1.2e-4
+    for e in range(10):
+        assert paper_lr(e) == base
+    for e in range(10, 15):
+        assert paper_lr(e) == pytest.approx(base * 0.94)
+    assert paper_lr(15) == pytest.approx(base * 0.94 ** 2)
+    assert paper_lr(149) == pytest.approx(base * 0.94 ** 28)
+    assert PaperLRDecay(0.5, 2, 1)(0) == 1 and PaperLRDecay(0.5, 2, 1)(1) == 0.5 and PaperLRDecay(0.5, 2, 1)(3) == 0.25
+
+
+def test_trainer_applies_lr_per_epoch(tmp_path):
+    # epochs of 6 samples = 2 steps; decay from epoch 1, every epoch, by 0.5
+    cfg = make_cfg(tmp_path, "epoch_samples=6", "epochs=3", "optim.lr=0.1", "optim.lr_decay=0.5",
+                   "optim.lr_decay_start=1", "optim.lr_decay_every=1")
+    run(cfg)
+    with open(tmp_path / "train_log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(int(r["epoch"]), float(r["lr"])) for r in rows] == [(0, 0.1), (0, 0.1), (1, 0.05), (1, 0.05),
+                                                                 (2, 0.025), (2, 0.025)]
+
+
+# ---- config ------------------------------------------------------------------------------------------------------
+def test_config_files_and_overrides(tmp_path):
+    (tmp_path / "c.json").write_text(json.dumps({"batch_size": 4, "optim": {"lr": 3e-4},
+                                                 "data": {"image_size": [64, 80]}, "model": {"width": 0.25}}))
+    (tmp_path / "c.toml").write_text('batch_size = 4\nmodel = { width = 0.25 }\n[optim]\nlr = 3e-4\n'
+                                     '[data]\nimage_size = [64, 80]\n')
+    a, b = load_config(tmp_path / "c.json"), load_config(tmp_path / "c.toml")
+    assert a == b
+    assert a.batch_size == 4 and a.optim.lr == 3e-4 and a.data.image_size == (64, 80) and a.model == {"width": 0.25}
+    assert a.optim.betas == (0.9, 0.999) and a.epoch_samples == 60000  # defaults kept
+    c = apply_overrides(a, ["optim.lr=1e-3", "data.image_size=32,48", "data.patterns.sfm=0", "amp=off",
+                            "checkpoint.shard_mib=14", "validate=false"])
+    assert c.optim.lr == 1e-3 and c.data.image_size == (32, 48) and c.data.patterns["sfm"] == 0
+    assert c.amp == "off" and c.checkpoint.shard_mib == 14.0 and c.validate is False
+    assert config_from_dict(config_to_dict(c)) == c  # the JSON round trip saved beside checkpoints
+
+
+@pytest.mark.parametrize("override, match", [
+    ("optim.lrr=1", "unknown key 'optim.lrr'"),
+    ("nope=1", "unknown key 'nope'"),
+    ("batch_size=two", "batch_size must be an integer"),
+    ("batch_size=0", "batch_size must be >= 1"),
+    ("data.image_size=1,2,3", "data.image_size must be a list of 2 values"),
+    ("amp=fp8", "amp must be 'auto', 'bf16' or 'off'"),
+    ("lr", "expected key=value"),
+])
+def test_config_override_errors(override, match):
+    with pytest.raises(ValueError, match=match):
+        apply_overrides(TrainConfig(), [override])
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        load_config(tmp_path / "missing.toml")
+    (tmp_path / "bad.json").write_text('{"optim": {"betas": 3}}')
+    with pytest.raises(ValueError, match=r"bad.json: optim.betas must be a list"):
+        load_config(tmp_path / "bad.json")
+    (tmp_path / "c.ini").write_text("")
+    with pytest.raises(ValueError, match="unknown config format '.ini'"):
+        load_config(tmp_path / "c.ini")
+
+
+def test_yaml_config_when_available(tmp_path):
+    yaml = pytest.importorskip("yaml")
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump({"optim": {"lr": 2e-4}, "data": {"val_points": [0, 5]}}))
+    c = load_config(tmp_path / "c.yaml")
+    assert c.optim.lr == 2e-4 and c.data.val_points == (0, 5)
+
+
+# ---- checkpoints ---------------------------------------------------------------------------------------------------
+def test_checkpoint_layout_weights_only_and_config(tmp_path):
+    cfg = make_cfg(tmp_path, "max_steps=2")
+    tr, summary = run(cfg)
+    d = Path(summary["checkpoint"])
+    assert d == ckpt.read_latest(tmp_path / "checkpoints") == ckpt.resolve_checkpoint(tmp_path)
+    for f in d.glob("*.pt"):
+        obj = torch.load(f, weights_only=True)  # only tensors / numbers / strings / lists / dicts inside
+        assert isinstance(obj, dict)
+    weights = torch.load(d / "model.pt", weights_only=True)
+    assert not any(k.startswith("module.") for k in weights)
+    assert_same_state(weights, tr.model.state_dict())
+    assert config_from_dict(json.loads((d / "config.json").read_text())) == cfg
+    index = json.loads((d / "model.index.json").read_text())
+    assert index["metadata"]["progress"]["step"] == 2 and index["metadata"]["model_config"] == {"channels": 4}
+    assert not list((tmp_path / "checkpoints").glob(".*"))  # no temporary leftovers
+
+
+def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
+    cfg = make_cfg(tmp_path, "max_steps=1")
+    tr, summary = run(cfg)
+    first = Path(summary["checkpoint"])
+    real_save = torch.save
+    calls = []
+
+    def dying_save(obj, f, *a, **k):
+        calls.append(1)
+        if len(calls) == 2:  # die in the middle of writing the second file of the next checkpoint
+            raise KeyboardInterrupt("killed")
+        return real_save(obj, f, *a, **k)
+
+    monkeypatch.setattr(torch, "save", dying_save)
+    tr.step = 5
+    with pytest.raises(KeyboardInterrupt):
+        tr.save_checkpoint()
+    monkeypatch.setattr(torch, "save", real_save)
+    assert ckpt.read_latest(tmp_path / "checkpoints") == first  # still the complete previous checkpoint
+    assert not (tmp_path / "checkpoints" / "step_00000005").exists()
+    ckpt.load_tensors(first, "model")
+    tr.save_checkpoint()  # the next save cleans up the leftovers of the killed one
+    assert not list((tmp_path / "checkpoints").glob(".*tmp*"))
+    assert ckpt.read_latest(tmp_path / "checkpoints").name == "step_00000005"
+
+
+def test_sharding_and_sha256(tmp_path):
+    g = torch.Generator().manual_seed(0)
+    tensors = {f"layer{i}.weight": torch.randn(64, 64, generator=g) for i in range(10)}  # 16 KiB each
+    tensors["count"] = torch.tensor(3)
+    limit = 40_000
+    index = ckpt.save_tensors(tmp_path, "model", tensors, max_shard_bytes=limit, dtype=torch.bfloat16,
+                              metadata={"note": "x"})
+    files = sorted(tmp_path.glob("model-*.pt"))
+    assert len(files) == len(index["shards"]) > 1
+    assert all(f.stat().st_size < limit for f in files)
+    assert all(ckpt.sha256_file(tmp_path / s["file"]) == s["sha256"] for s in index["shards"])
+    back, idx = ckpt.load_tensors(tmp_path, "model")
+    assert list(back) == list(tensors) and idx["metadata"] == {"note": "x"} and idx["dtype"] == "bfloat16"
+    assert back["layer3.weight"].dtype == torch.bfloat16 and back["count"].dtype == torch.int64
+    assert torch.equal(back["layer3.weight"], tensors["layer3.weight"].bfloat16())
+    # a damaged shard is reported by name
+    victim = tmp_path / index["shards"][1]["file"]
+    data = bytearray(victim.read_bytes())
+    data[-100] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    with pytest.raises(ckpt.CheckpointError, match=f"{victim.name}: SHA-256 .* does not match"):
+        ckpt.load_tensors(tmp_path, "model")
+    victim.unlink()
+    with pytest.raises(ckpt.CheckpointError, match=f"shard {victim.name} listed in model.index.json is missing"):
+        ckpt.load_tensors(tmp_path, "model")
+    with pytest.raises(ckpt.CheckpointError, match="does not fit in a shard"):
+        ckpt.save_tensors(tmp_path, "big", {"w": torch.zeros(20_000)}, max_shard_bytes=limit)
+
+
+def test_trainer_writes_sharded_bf16_checkpoints(tmp_path):
+    cfg = make_cfg(tmp_path, "max_steps=1", "checkpoint.shard_mib=0.02", "checkpoint.weights_dtype=bfloat16")
+    with Trainer(cfg, model=StandInDepthModel(StandInDepthModel().config.__class__(channels=96)),
+                 train_data=StandInStream(), val_data=[]) as tr:
+        d = Path(tr.fit()["checkpoint"])
+    shards = sorted(d.glob("model-*.pt"))
+    assert len(shards) > 1 and all(f.stat().st_size < 0.02 * 2 ** 20 for f in shards)
+    weights, index = ckpt.load_tensors(d, "model")
+    assert index["dtype"] == "bfloat16" and weights["conv1.weight"].dtype == torch.bfloat16
+    master, _ = ckpt.load_tensors(d, "master")  # float32 weights for an exact resume
+    assert master["conv1.weight"].dtype == torch.float32
+    assert torch.equal(master["conv1.weight"].bfloat16(), weights["conv1.weight"])
+
+
+def test_strip_prefixes():
+    sd = {"module.a.weight": torch.zeros(1), "_orig_mod.module.b": torch.ones(1), "c": torch.ones(2)}
+    assert list(ckpt.strip_prefixes(sd)) == ["a.weight", "b", "c"]
+
+
+# ---- exact resume --------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("extra", [[], ["checkpoint.weights_dtype=bfloat16", "checkpoint.shard_mib=0.01"],
+                                   ["data.num_workers=1"]], ids=["fp32", "bf16-sharded", "workers"])
+def test_resume_is_exact(tmp_path, extra):
+    steps = 6  # crosses an epoch boundary (10 samples / epoch, 3 per step) with a decaying LR
+    lr = ["optim.lr_decay_start=1", "optim.lr_decay_every=1", "optim.lr_decay=0.5", "optim.lr=0.01"]
+    full, _ = run(make_cfg(tmp_path / "full", f"max_steps={steps}", *lr, *extra))
+    half, s = run(make_cfg(tmp_path / "part", f"max_steps={steps // 2}", *lr, *extra))
+    assert s["stopped"] == "max_steps" and s["step"] == steps // 2
+    del half  # the "killed" process: only its checkpoint survives
+    resumed, s2 = run(make_cfg(tmp_path / "part", f"max_steps={steps}", *lr, *extra), resume=tmp_path / "part")
+    assert s2["step"] == steps and resumed.samples_seen == full.samples_seen == steps * 3
+    assert_same_state(full.model.state_dict(), resumed.model.state_dict())
+    fo, ro = full.optimizer.state_dict(), resumed.optimizer.state_dict()
+    for pid in fo["state"]:
+        for k, v in fo["state"][pid].items():
+            assert torch.equal(v, ro["state"][pid][k])
+    assert resumed.lr() == full.lr() == 0.01 * 0.5
+    with open(tmp_path / "part" / "train_log.csv") as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)] == list(range(1, steps + 1))
+
+
+def test_resume_refuses_a_different_recipe(tmp_path):
+    run(make_cfg(tmp_path, "max_steps=1"))
+    with pytest.raises(ValueError, match=r"optim.lr: checkpoint 0.00012, now 0.001"):
+        run(make_cfg(tmp_path, "max_steps=2", "optim.lr=1e-3"), resume=tmp_path)
+    run(make_cfg(tmp_path, "max_steps=2", "epochs=5"), resume=tmp_path)  # run-length keys may change
+
+
+def test_resume_without_training_state_warns(tmp_path):
+    run(make_cfg(tmp_path, "max_steps=1", "checkpoint.training_state=false"))
+    with pytest.warns(RuntimeWarning, match="no training state"):
+        tr, s = run(make_cfg(tmp_path, "max_steps=2", "checkpoint.training_state=false"), resume=tmp_path)
+    assert s["step"] == 2
+
+
+class _SignalAt(StandInStream):
+    def __getitem__(self, g):
+        if g == 4:  # SIGTERM arrives while the second batch is being prepared
+            os.kill(os.getpid(), signal.SIGTERM)
+        return super().__getitem__(g)
+
+
+def test_sigterm_stops_with_a_checkpoint(tmp_path):
+    tr, s = run(make_cfg(tmp_path), data=_SignalAt())
+    assert s["stopped"] == "signal" and s["step"] == 2
+    assert ckpt.read_latest(tmp_path / "checkpoints").name == "step_00000002"
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
