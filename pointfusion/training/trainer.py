@@ -382,12 +382,24 @@ class Trainer:
                 "next_sample": self.samples_seen, "train_seconds": round(self.train_seconds, 3),
                 "world_size": self.info.world_size, "global_batch": self.global_batch}
 
+    def sync_buffers(self) -> None:
+        """Copies rank 0's buffers (batch-norm statistics...) to every rank.
+
+        DDP broadcasts buffers at the start of each forward, so after the last step each rank still holds the
+        statistics of its own last batch (on the CPU, where SyncBatchNorm is unavailable); this makes every rank
+        end with the weights of the checkpoint.
+        """
+        if self.info.distributed:
+            for b in self.model.buffers():
+                dist.broadcast(b, src=0)
+
     def save_checkpoint(self) -> Optional[Path]:
         """Writes ``checkpoints/step_XXXXXXXX/`` (rank 0; every rank must call it, they meet at a barrier).
 
         Returns:
             The checkpoint directory on rank 0, None on the other ranks.
         """
+        self.sync_buffers()
         path = None
         if self.info.is_main:
             path = self._write_checkpoint()
