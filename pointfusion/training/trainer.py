@@ -122,7 +122,7 @@ def _pick_device(name: str, info: DistInfo) -> torch.device:
         name = "cuda" if torch.cuda.is_available() else "cpu"
     if name.startswith("cuda"):
         if not torch.cuda.is_available():
-            raise RuntimeError(f"pointfusion train: device={name!r} but CUDA is not available "
+            raise ValueError(f"pointfusion train: device={name!r} but CUDA is not available "
                                f"(torch {torch.__version__}, CUDA build {torch.version.cuda})")
         if info.distributed or name == "cuda":
             return torch.device("cuda", info.local_rank if info.distributed else torch.cuda.current_device())

@@ -1,0 +1,292 @@
+"""Sparsity sweep: depth quality vs number of input points, for the model and every baseline (``pointfusion eval``).
+
+For every frame, point pattern and count, the same points go to every method: the model, and each baseline of
+:data:`pointfusion.baselines.BASELINES` (nearest, linear, ipbasic; "n/a" where a baseline has no answer, e.g. with
+0 points). Points are drawn from the frame's ground-truth depth with a seed fixed per (frame, pattern, count)
+(:func:`pointfusion.training.data.draw_points`: ``uniform`` = the paper's random points, ``sfm``, ``lidar``), or
+for KITTI from the frame's own LiDAR scan (pattern ``scan``: a uniform subset of the projected scan). Metrics are
+those of :mod:`pointfusion.metrics` on the GT's valid pixels, mean over frames: the NYU protocol (metres) or, for
+KITTI, the devkit's (RMSE/MAE in mm).
+
+Data sources (``--data``): ``synthetic`` (the synthetic ``test`` split: seeds never used in training;
+``synthetic:indoor`` / ``synthetic:outdoor`` for one kind), ``rgbd:FOLDER`` (:class:`pointfusion.data.RGBDFolder`:
+RGB + depth PNGs + intrinsics, e.g. the sets in ``../shared/data/rgbd``), ``nyu:PATH`` (sparse-to-dense h5, the
+228 x 304 crop), ``kitti:FOLDER`` (depth-completion layout). Outputs: ``results.json``, ``results.md`` (RMSE and
+delta1 tables) and ``rmse_vs_points.png`` (RMSE vs points, one curve per method, as the paper's Fig. 7c; needs
+matplotlib, skipped with a message without it).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+__all__ = ["DEFAULT_COUNTS", "DEFAULT_PATTERNS", "open_frames", "evaluate", "markdown_report", "plot_rmse",
+           "write_report"]
+
+DEFAULT_COUNTS = (0, 2, 32, 200, 500)
+DEFAULT_PATTERNS = ("uniform", "sfm", "lidar")
+_SUMMARY = ("rmse", "mae", "rel", "delta1")
+
+
+def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Optional[float] = None,
+                intrinsics=None, image_size: Sequence[int] = (228, 304)):
+    """Opens a data source by its ``--data`` spec (see the module docstring).
+
+    Args:
+        spec: ``synthetic[:indoor|:outdoor]``, ``rgbd:FOLDER``, ``nyu:PATH``, ``kitti:FOLDER``.
+        samples: number of synthetic frames (default 100); for the others, None = all frames.
+        depth_scale: stored depth units per metre for ``rgbd`` (e.g. 1000 for mm, 5000 for TUM).
+        intrinsics: [3, 3] array or a file, for ``rgbd`` when the folder has no intrinsics file.
+        image_size: (H, W) of synthetic frames.
+
+    Returns:
+        (dataset, protocol): a map-style dataset whose items have ``rgb`` [3, H, W], ``depth`` [1, H, W] metres
+        (0 = invalid), ``intrinsics`` [3, 3], ``name`` (and ``points`` for KITTI); protocol ``"nyu"`` or
+        ``"kitti"``.
+
+    Raises:
+        ValueError: an unknown spec. FileNotFoundError / DataFormatError: from the loaders.
+    """
+    kind, _, arg = spec.partition(":")
+    if kind == "synthetic":
+        from .training.config import DataConfig
+        from .training.data import SyntheticFrames
+
+        if arg not in ("", "indoor", "outdoor", "mixed"):
+            raise ValueError(f"pointfusion eval: --data {spec}: synthetic kind must be indoor, outdoor or mixed")
+        cfg = DataConfig(kind=arg or "mixed", image_size=tuple(image_size))
+        return SyntheticFrames(cfg, split="test", num=100 if samples is None else samples), "nyu"
+    if not arg:
+        raise ValueError(f"pointfusion eval: --data {spec!r}: expected synthetic, rgbd:FOLDER, nyu:PATH or "
+                         "kitti:FOLDER")
+    from . import data
+
+    if kind == "rgbd":
+        ds = data.RGBDFolder(arg, depth_scale=depth_scale, intrinsics=intrinsics)
+        return _Subset(ds, samples), "nyu"
+    if kind == "nyu":
+        return _Subset(data.NYUv2H5(arg), samples), "nyu"
+    if kind == "kitti":
+        return _Subset(data.KittiDepthCompletion(arg), samples), "kitti"
+    raise ValueError(f"pointfusion eval: --data {spec!r}: unknown source {kind!r} (synthetic, rgbd, nyu, kitti)")
+
+
+class _Subset(torch.utils.data.Dataset):
+    def __init__(self, ds, n: Optional[int]):
+        self.ds, self.n = ds, len(ds) if n is None else min(n, len(ds))
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int):
+        return self.ds[i]
+
+
+def _points(pattern: str, frame: dict, n: int, seed: int) -> Tensor:
+    from .training.data import draw_points, mix_seed
+
+    gen = torch.Generator().manual_seed(seed)
+    if pattern == "scan":
+        if "points" not in frame:
+            raise ValueError("pointfusion eval: pattern 'scan' needs frames with their own LiDAR scan (kitti:)")
+        scan = frame["points"]
+        if n >= scan.shape[0]:
+            return scan.float()
+        return scan[torch.randperm(scan.shape[0], generator=gen)[:n]].float()
+    return draw_points(pattern, frame, n, torch.Generator().manual_seed(mix_seed(seed, 1))).float()
+
+
+def _uvz(points: Tensor, K: Tensor) -> np.ndarray:
+    """Camera-frame points -> (u, v, depth) rows for the baselines (pixel centres at integer coordinates)."""
+    p = points.double()
+    z = p[:, 2]
+    ok = torch.isfinite(p).all(1) & (z > 0)
+    p, z = p[ok], z[ok]
+    K = K.double()
+    u = K[0, 0] * p[:, 0] / z + K[0, 1] * p[:, 1] / z + K[0, 2]
+    v = K[1, 1] * p[:, 1] / z + K[1, 2]
+    return torch.stack([u, v, z], 1).numpy()
+
+
+@torch.no_grad()
+def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFAULT_COUNTS,
+             patterns: Sequence[str] = DEFAULT_PATTERNS, baselines: Optional[Sequence[str]] = None,
+             protocol: str = "nyu", seed: int = 0, device: Optional[torch.device] = None,
+             model_name: str = "pointfusion", progress: bool = False) -> dict:
+    """Runs the sweep.
+
+    Args:
+        model: a depth model with PointFusion's forward (eval mode is set here), or None for baselines only.
+        frames: dataset of frames as :func:`open_frames` returns.
+        counts: numbers of input points.
+        patterns: point patterns (``uniform``, ``sfm``, ``lidar``; ``scan`` for KITTI frames).
+        baselines: names from :data:`pointfusion.baselines.BASELINES` (default all).
+        protocol: ``"nyu"`` (metres) or ``"kitti"`` (RMSE/MAE in mm, iRMSE/iMAE in 1/km).
+        seed: seeds the point draws (frame i, pattern p, count n always get the same points).
+        device: where the model runs (default: the model's device).
+        model_name: the model's row name in the results.
+        progress: print one line per frame to stderr.
+
+    Returns:
+        dict with ``protocol``, ``units``, ``frames``, ``counts``, ``patterns``, ``methods``, ``seconds`` (per method,
+        total) and ``metrics[pattern][method][str(count)]`` = ``{rmse, mae, rel, delta1, n_images, n_na}`` (metrics
+        None when the method had no answer on any frame).
+    """
+    from .baselines import BASELINES
+    from .metrics import MetricAccumulator
+    from .training.data import mix_seed
+
+    if protocol not in ("nyu", "kitti"):
+        raise ValueError(f"evaluate: protocol must be 'nyu' or 'kitti', got {protocol!r}")
+    baselines = list(BASELINES) if baselines is None else list(baselines)
+    unknown = sorted(set(baselines) - set(BASELINES))
+    if unknown:
+        raise ValueError(f"pointfusion eval: unknown baseline(s) {unknown}; known: {list(BASELINES)}")
+    methods = ([model_name] if model is not None else []) + baselines
+    if not methods:
+        raise ValueError("pointfusion eval: nothing to evaluate (no model and no baseline)")
+    if model is not None:
+        model.eval()
+        device = device or next(model.parameters()).device
+    new_acc = MetricAccumulator.kitti if protocol == "kitti" else MetricAccumulator.nyu
+    acc = {p: {m: {n: new_acc() for n in counts} for m in methods} for p in patterns}
+    n_na = {p: {m: {n: 0 for n in counts} for m in methods} for p in patterns}
+    seconds = {m: 0.0 for m in methods}
+    for i in range(len(frames)):
+        frame = frames[i]
+        gt = frame["depth"].float()
+        K = frame["intrinsics"].float()
+        H, W = gt.shape[-2:]
+        for pi, pattern in enumerate(patterns):
+            for n in counts:
+                pts = _points(pattern, frame, int(n), mix_seed(seed, i, pi, int(n)))
+                if model is not None:
+                    t0 = time.perf_counter()
+                    out = model(frame["rgb"][None].to(device), pts[None].to(device), K[None].to(device))
+                    pred = out["depth"].float().cpu()
+                    seconds[model_name] += time.perf_counter() - t0
+                    acc[pattern][model_name][n].update(pred, gt[None])
+                uvz = _uvz(pts, K)
+                for b in baselines:
+                    t0 = time.perf_counter()
+                    dense = BASELINES[b](uvz, shape=(H, W)) if len(uvz) else None
+                    seconds[b] += time.perf_counter() - t0
+                    if dense is None:
+                        n_na[pattern][b][n] += 1
+                    else:
+                        acc[pattern][b][n].update(torch.from_numpy(np.asarray(dense, np.float32))[None, None],
+                                                  gt[None])
+        if progress:
+            print(f"pointfusion eval: frame {i + 1}/{len(frames)} {frame.get('name', '')}", file=sys.stderr)
+    metrics: Dict[str, dict] = {}
+    for p in patterns:
+        metrics[p] = {}
+        for m in methods:
+            metrics[p][m] = {}
+            for n in counts:
+                r = acc[p][m][n].mean_over_images()
+                vals = {k: (None if r["n_images"] == 0 or not math.isfinite(r[k]) else float(r[k]))
+                        for k in _SUMMARY}
+                metrics[p][m][str(n)] = dict(vals, n_images=r["n_images"], n_na=n_na[p][m][n])
+    return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
+            "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
+            "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": metrics}
+
+
+def _fmt(v: Optional[float], digits: int) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+def markdown_report(results: dict, *, title: str = "Sparsity sweep") -> str:
+    """RMSE and delta1 tables per pattern (methods as rows, point counts as columns; best per column in bold)."""
+    units, counts = results["units"], results["counts"]
+    lines = [f"## {title}", "",
+             f"{results['frames']} frames, {results['protocol']} protocol; metrics are means over frames of the "
+             f"per-frame values. n/a: the method has no answer (e.g. interpolation from 0 points).", ""]
+    for metric, label, best, digits in (("rmse", f"RMSE ({units}, lower is better)", min, 3 if units == "m" else 1),
+                                        ("delta1", "delta1 (share within 1.25x, higher is better)", max, 3)):
+        for p in results["patterns"]:
+            lines += [f"### {label}, {p} points", "", "| method | " + " | ".join(str(n) for n in counts) + " |",
+                      "|---|" + "---|" * len(counts)]
+            table = results["metrics"][p]
+            top = {}
+            for n in counts:
+                vals = [table[m][str(n)][metric] for m in results["methods"] if table[m][str(n)][metric] is not None]
+                top[n] = best(vals) if vals else None
+            for m in results["methods"]:
+                cells = []
+                for n in counts:
+                    v = table[m][str(n)][metric]
+                    s = _fmt(v, digits)
+                    cells.append(f"**{s}**" if v is not None and v == top[n] and len(results["methods"]) > 1 else s)
+                lines.append(f"| {m} | " + " | ".join(cells) + " |")
+            lines.append("")
+    return "\n".join(lines)
+
+
+def plot_rmse(results: dict, path: Path) -> bool:
+    """RMSE vs number of points, one curve per method, one panel per pattern. False (with a message on stderr)
+    when matplotlib is missing."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("pointfusion eval: matplotlib is not installed, so no plot (pip install matplotlib, or "
+              "pip install 'pointfusion[train]'); the JSON and markdown results are written", file=sys.stderr)
+        return False
+    pats = results["patterns"]
+    fig, axes = plt.subplots(1, len(pats), figsize=(4.2 * len(pats), 3.4), squeeze=False)
+    for ax, p in zip(axes[0], pats):
+        for m in results["methods"]:
+            xs = [n for n in results["counts"] if results["metrics"][p][m][str(n)]["rmse"] is not None]
+            ys = [results["metrics"][p][m][str(n)]["rmse"] for n in xs]
+            ax.plot(xs, ys, marker="o", label=m, linewidth=2 if m == results["methods"][0] else 1.2)
+        ax.set_xscale("symlog", linthresh=2)
+        ax.set_xticks(results["counts"])
+        ax.set_xticklabels([str(n) for n in results["counts"]])
+        ax.set_xlabel("number of points")
+        ax.set_ylabel(f"RMSE ({results['units']})")
+        ax.set_title(f"{p} points")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def write_report(results: dict, out_dir, *, title: str = "Sparsity sweep") -> Dict[str, Optional[Path]]:
+    """Writes ``results.json``, ``results.md`` and (with matplotlib) ``rmse_vs_points.png`` into ``out_dir``.
+
+    Returns:
+        ``{"json": path, "markdown": path, "plot": path or None}``.
+    """
+    from .checkpoint import atomic_write_text
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "results.json", json.dumps(results, indent=1) + "\n")
+    atomic_write_text(out / "results.md", markdown_report(results, title=title) + "\n")
+    plot = out / "rmse_vs_points.png"
+    return {"json": out / "results.json", "markdown": out / "results.md",
+            "plot": plot if plot_rmse(results, plot) else None}
+
+
+def parse_counts(text: str) -> List[int]:
+    """``"0,2,32"`` -> [0, 2, 32]; errors name ``--counts``."""
+    try:
+        counts = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError as e:
+        raise ValueError(f"pointfusion eval: --counts must be comma-separated integers, got {text!r}") from e
+    if not counts or min(counts) < 0:
+        raise ValueError(f"pointfusion eval: --counts must be integers >= 0, got {text!r}")
+    return counts
