@@ -47,9 +47,9 @@ def main():
         model, stream = StandInDepthModel(), StandInStream()
     else:
         cfg = apply_overrides(TrainConfig(), base + ["model.width=0.125", "data.image_size=32,40", "data.shadows=false",
-                                                     "data.points_max=40", "data.val_samples=2", "validate=false"])
+                                                     "data.points_max=40", "validate=false"])
         model, stream = None, None
-    with Trainer(cfg, model=model, train_data=stream, val_data=[] if kind == "standin" else None) as tr:
+    with Trainer(cfg, model=model, train_data=stream, val_data=[]) as tr:
         tr.train_data = RecordingStream(tr.train_data)
         tr.fit()
         torch.save(tr.model.state_dict(), out / f"rank{rank}.pt")

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
+from tiny_model import REAL  # noqa: E402
 from train_standins import StandInDepthModel  # noqa: E402
 
 from pointfusion import checkpoint as ckpt  # noqa: E402
@@ -64,3 +65,18 @@ def json_overrides(d: Path) -> list:
     return [f"{k}={json.dumps(v)}" for k, v in cfg.items() if not isinstance(v, dict)] + \
         [f"{sec}.{k}={json.dumps(v)}" for sec, sub in cfg.items() if isinstance(sub, dict) and sec != "model"
          for k, v in sub.items()] + ["max_steps=3"]
+
+
+@REAL
+def test_two_process_ddp_real_model(tmp_path):
+    """Point-Fusion (width 0.125) on synthetic scenes: identical weights on both ranks, checkpoint loads in one."""
+    import pointfusion
+
+    launch(tmp_path, 2, "pointfusion")
+    w0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    w1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    for k in w0:
+        assert torch.equal(w0[k], w1[k]), k
+    model = pointfusion.load_model(tmp_path / "run", device="cpu")
+    sd = model.state_dict()
+    assert list(sd) == list(w0) and all(torch.equal(sd[k], w0[k]) for k in w0)

@@ -1,0 +1,234 @@
+"""The ``pointfusion`` command line: predict on the real TUM frame from every point format, eval on a tiny sweep,
+train killed mid-run and resumed (bitwise the same weights), error messages for bad inputs, info, bench."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from tiny_model import REAL, TINY, TUM, tiny_checkpoint, tum_frame  # noqa: E402,F401
+
+from pointfusion.cli import main  # noqa: E402
+
+K_TEXT = "525,525,319.5,239.5"
+
+
+def run_cli(argv, capsys):
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def sparse_inputs(tmp_path):
+    """The TUM frame's 200 uniform points as .npy points, a sparse depth PNG (mm) and a PLY."""
+    from pointfusion.data import points_to_depth, uniform_points, write_depth_png, write_ply
+
+    rgb, depth, K = tum_frame()
+    pts = uniform_points(torch.from_numpy(depth), torch.from_numpy(K), 200,
+                         generator=torch.Generator().manual_seed(0))
+    np.save(tmp_path / "pts.npy", pts.numpy())
+    write_ply(tmp_path / "pts.ply", pts)
+    write_depth_png(tmp_path / "sparse.png", points_to_depth(pts, torch.from_numpy(K), depth.shape), 1000.0)
+    return pts
+
+
+@REAL
+def test_predict_writes_every_output(tmp_path, capsys, tiny_checkpoint):
+    from PIL import Image
+
+    from pointfusion.data import read_ply
+
+    sparse_inputs(tmp_path)
+    code, out, err = run_cli(["predict", "--image", TUM / "TUM_color.png", "--points", tmp_path / "pts.npy",
+                              "--intrinsics", K_TEXT, "--checkpoint", tiny_checkpoint, "--out", tmp_path / "o",
+                              "--device", "cpu"], capsys)
+    assert code == 0, err
+    o = tmp_path / "o"
+    depth = np.load(o / "TUM_color_depth.npy")
+    assert depth.shape == (480, 640) and depth.dtype == np.float32 and (depth > 0).all()
+    png = np.array(Image.open(o / "TUM_color_depth.png"))
+    assert png.dtype == np.uint16 and png.shape == (480, 640)
+    np.testing.assert_array_equal(png, np.clip(np.rint(depth.astype(np.float64) * 1000), 0, 65535).astype(np.uint16))  # millimetres
+    assert np.array(Image.open(o / "TUM_color_depth_color.png")).shape == (480, 640, 3)
+    assert np.array(Image.open(o / "TUM_color_confidence.png")).shape == (480, 640, 3)
+    cloud = read_ply(o / "TUM_color.ply")
+    assert cloud.points.shape == (480 * 640, 3) and cloud.colors.shape == (480 * 640, 3)
+    assert "confidence" in cloud.properties
+    np.testing.assert_allclose(cloud.points[:, 2], depth.reshape(-1), rtol=1e-6)
+    assert "millimetres" in out and "200 points" in out
+    # KITTI convention: metres x 256
+    code, out, err = run_cli(["predict", "--image", TUM / "TUM_color.png", "--points", tmp_path / "pts.npy",
+                              "--intrinsics", K_TEXT, "--checkpoint", tiny_checkpoint, "--out", tmp_path / "k",
+                              "--kitti", "--device", "cpu"], capsys)
+    assert code == 0, err
+    png = np.array(Image.open(tmp_path / "k" / "TUM_color_depth.png"))
+    np.testing.assert_array_equal(png, np.clip(np.rint(depth.astype(np.float64) * 256), 0, 65535).astype(np.uint16))
+
+
+@REAL
+def test_predict_point_formats_agree(tmp_path, capsys, tiny_checkpoint):
+    sparse_inputs(tmp_path)
+    (tmp_path / "K.txt").write_text("525 0 319.5\n0 525 239.5\n0 0 1\n")
+    depths = {}
+    for name, pts_file, K in (("npy", "pts.npy", K_TEXT), ("ply", "pts.ply", tmp_path / "K.txt"),
+                              ("png", "sparse.png", "525 0 319.5 0 525 239.5 0 0 1")):
+        code, out, err = run_cli(["predict", "--image", TUM / "TUM_color.png", "--points", tmp_path / pts_file,
+                                  "--intrinsics", K, "--checkpoint", tiny_checkpoint, "--out", tmp_path / name,
+                                  "--device", "cpu"], capsys)
+        assert code == 0, err
+        depths[name] = np.load(tmp_path / name / "TUM_color_depth.npy")
+    # the same 200 points (the PNG stores them in whole millimetres)
+    np.testing.assert_allclose(depths["ply"], depths["npy"], rtol=1e-5)
+    np.testing.assert_allclose(depths["png"], depths["npy"], rtol=2e-3)
+
+
+@REAL
+def test_predict_from_a_colmap_model(tmp_path, capsys, tiny_checkpoint):
+    from pointfusion.data import (ColmapCamera, ColmapImage, ColmapModel, ColmapPoints3D, uniform_points,
+                                  write_colmap_model)
+
+    rgb, depth, K = tum_frame()
+    pts = uniform_points(torch.from_numpy(depth), torch.from_numpy(K), 50,
+                         generator=torch.Generator().manual_seed(1)).numpy().astype(np.float64)
+    n = len(pts)
+    uv = np.stack([K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2], K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2]], 1)
+    model = ColmapModel(
+        cameras={1: ColmapCamera(1, "PINHOLE", 640, 480, np.array([525.0, 525.0, 320.0, 240.0]))},
+        images={1: ColmapImage(1, np.array([1.0, 0, 0, 0]), np.zeros(3), 1, "TUM_color.png", uv + 0.5,
+                               np.arange(1, n + 1))},
+        points3D=ColmapPoints3D(ids=np.arange(1, n + 1), xyz=pts, rgb=np.zeros((n, 3), np.uint8),
+                                error=np.zeros(n), tracks=[np.array([[1, i]]) for i in range(n)]))
+    (tmp_path / "sparse" / "0").mkdir(parents=True)
+    write_colmap_model(tmp_path / "sparse" / "0", model)
+    code, out, err = run_cli(["predict", "--image", TUM / "TUM_color.png", "--points", tmp_path,
+                              "--checkpoint", tiny_checkpoint, "--out", tmp_path / "o", "--device", "cpu"], capsys)
+    assert code == 0, err
+    assert f"{n} points" in out
+
+
+@REAL
+@pytest.mark.parametrize("case, match", [
+    ("missing_image", "no such file"),
+    ("missing_points", "--points .*nope.npy: no such file"),
+    ("bad_intrinsics", r"--intrinsics '1,2,3': expected 4 numbers \(fx,fy,cx,cy\), 9 .* got 3 numbers"),
+    ("no_intrinsics", "pts.npy: give --intrinsics"),
+    ("bad_size", "sparse depth is 40x30 but --image is 640x480"),
+    ("bad_format", "unknown format '.xyz'"),
+    ("missing_checkpoint", "checkpoint .*nowhere: no such file or directory"),
+])
+def test_predict_errors(tmp_path, capsys, tiny_checkpoint, case, match):
+    sparse_inputs(tmp_path)
+    np.save(tmp_path / "small.npy", np.zeros((30, 40), np.float32))
+    (tmp_path / "p.xyz").write_text("1 2 3\n")
+    args = {"image": TUM / "TUM_color.png", "points": tmp_path / "pts.npy", "intrinsics": K_TEXT,
+            "checkpoint": tiny_checkpoint}
+    if case == "missing_image":
+        args["image"] = tmp_path / "nope.png"
+    elif case == "missing_points":
+        args["points"] = tmp_path / "nope.npy"
+    elif case == "bad_intrinsics":
+        args["intrinsics"] = "1,2,3"
+    elif case == "no_intrinsics":
+        del args["intrinsics"]
+    elif case == "bad_size":
+        args["points"] = tmp_path / "small.npy"
+    elif case == "bad_format":
+        args["points"] = tmp_path / "p.xyz"
+    elif case == "missing_checkpoint":
+        args["checkpoint"] = tmp_path / "nowhere"
+    argv = ["predict", "--out", tmp_path / "o", "--device", "cpu"]
+    for k, v in args.items():
+        argv += [f"--{k}", v]
+    code, out, err = run_cli(argv, capsys)
+    assert code == 2
+    assert err.startswith("pointfusion predict: error:")
+    assert __import__("re").search(match, err), err
+
+
+@REAL
+def test_eval_sweep_json_and_markdown(tmp_path, capsys, tiny_checkpoint):
+    code, out, err = run_cli(["eval", "--data", "synthetic", "--samples", 2, "--image-size", "32,40", "--counts",
+                              "0,8", "--patterns", "uniform", "--checkpoint", tiny_checkpoint, "--out", tmp_path,
+                              "--device", "cpu"], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "results.json").read_text())
+    assert r["methods"] == ["pointfusion", "nearest", "linear", "ipbasic"] and r["counts"] == [0, 8]
+    assert r["frames"] == 2 and r["units"] == "m" and r["data"] == "synthetic"
+    m = r["metrics"]["uniform"]
+    assert m["pointfusion"]["0"]["rmse"] > 0 and m["pointfusion"]["0"]["n_images"] == 2
+    assert m["linear"]["0"] == {"rmse": None, "mae": None, "rel": None, "delta1": None, "n_images": 0, "n_na": 2}
+    assert m["nearest"]["8"]["rmse"] > 0
+    md = (tmp_path / "results.md").read_text()
+    assert "| method | 0 | 8 |" in md and "| linear | n/a |" in md and "RMSE (m" in md
+    assert (tmp_path / "rmse_vs_points.png").stat().st_size > 1000
+    # the real frame through the RGB-D folder loader, baselines only
+    code, out, err = run_cli(["eval", "--data", f"rgbd:{TUM}", "--no-model", "--counts", "32", "--patterns",
+                              "uniform", "--out", tmp_path / "tum"], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "tum" / "results.json").read_text())
+    assert r["methods"] == ["nearest", "linear", "ipbasic"] and 0 < r["metrics"]["uniform"]["linear"]["32"]["rmse"]
+
+
+def test_eval_errors(capsys, tmp_path):
+    code, out, err = run_cli(["eval", "--data", "webcam:0", "--no-model", "--out", tmp_path], capsys)
+    assert code == 2 and "unknown source 'webcam'" in err
+    code, out, err = run_cli(["eval", "--counts", "1,x", "--no-model", "--samples", "1", "--out", tmp_path], capsys)
+    assert code == 2 and "--counts must be comma-separated integers" in err
+
+
+def test_info_and_bench_errors(capsys):
+    code, out, err = run_cli(["info"], capsys)
+    assert code == 0 and "backends" in json.loads(out)
+    code, out, err = run_cli(["bench", "nope"], capsys)
+    assert code == 2 and "unknown benchmark(s) ['nope']" in err
+
+
+def test_train_config_errors(capsys, tmp_path):
+    code, out, err = run_cli(["train", "--set", "optim.lrr=1", "--output-dir", tmp_path], capsys)
+    assert code == 2 and "unknown key 'optim.lrr'" in err
+    code, out, err = run_cli(["train", "--config", tmp_path / "missing.toml"], capsys)
+    assert code == 2 and "--config" in err and "no such file" in err
+    code, out, err = run_cli(["train", "--resume", "--output-dir", tmp_path / "empty"], capsys)
+    assert code == 2 and "no checkpoint in" in err and "--resume auto" in err
+
+
+def _train_cmd(out, steps):
+    sets = [f"--set={s}" for s in TINY + ["checkpoint.every_steps=1", "checkpoint.keep_last=0", "epoch_samples=6"]]
+    return [sys.executable, "-m", "pointfusion", "train", "--output-dir", str(out), "--max-steps", str(steps)] + sets
+
+
+@REAL
+def test_train_killed_and_resumed_matches_an_uninterrupted_run(tmp_path):
+    """Run 6 steps; separately start 6 steps, SIGKILL it once a checkpoint exists, resume: same final weights."""
+    from pointfusion import checkpoint as ckpt
+
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    full = subprocess.run(_train_cmd(tmp_path / "full", 6), env=env, capture_output=True, text=True, timeout=300)
+    assert full.returncode == 0, full.stderr[-2000:]
+    proc = subprocess.Popen(_train_cmd(tmp_path / "cut", 6), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    t0 = time.time()
+    while ckpt.read_latest(tmp_path / "cut" / "checkpoints") is None and proc.poll() is None:
+        assert time.time() - t0 < 240
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()
+    killed_at = ckpt.read_latest(tmp_path / "cut" / "checkpoints").name
+    assert killed_at != "step_00000006", "the run finished before it could be killed"
+    resumed = subprocess.run(_train_cmd(tmp_path / "cut", 6) + ["--resume"], env=env, capture_output=True,
+                             text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "resuming" in resumed.stdout
+    a, _ = ckpt.load_tensors(ckpt.read_latest(tmp_path / "full" / "checkpoints"), "model")
+    b, idx = ckpt.load_tensors(ckpt.read_latest(tmp_path / "cut" / "checkpoints"), "model")
+    assert idx["metadata"]["progress"]["step"] == 6
+    assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
