@@ -7,8 +7,12 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --disable-pip-version-check
 BUILD_DEPS := "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.28" ninja
 TEST_DEPS := pytest hypothesis scipy expecttest pillow h5py
+# the demo's plot and progress bar (optional everywhere else)
+DEMO_DEPS := matplotlib tqdm
+# training time of `make demo` when no small checkpoint is shipped
+DEMO_MINUTES ?= 3
 
-.PHONY: setup test bench clean
+.PHONY: setup test bench demo clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -23,8 +27,14 @@ setup: $(PY)
 test: setup
 	$(PY) -m pytest -q --durations=15 tests
 
+# The README's first command: setup, then the main job (scripts/demo.py): shipped small checkpoint, or a few minutes
+# of training on synthetic scenes; depth for the bundled real frame from 200 points; model vs baselines; demo_out/.
+demo: setup
+	$(PIP) install -q $(DEMO_DEPS)
+	$(PY) scripts/demo.py --minutes $(DEMO_MINUTES)
+
 bench: setup
 	$(PY) benchmarks/bench_knn.py --device cpu
 
 clean:
-	rm -rf build $(VENV) .pytest_cache .hypothesis
+	rm -rf build $(VENV) .pytest_cache .hypothesis demo_out runs/demo-small
