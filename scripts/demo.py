@@ -2,7 +2,8 @@
 
 1. Model: the shipped small checkpoint (pointfusion/weights/pointfusion-small) when there is one; else a previous
    demo training in runs/demo-small; else trains the small model (configs/small.toml, width 0.25) on synthetic
-   scenes for --minutes.
+   scenes for --minutes, with two changes for so short a run: indoor scenes only (the real frame is indoors) and
+   lr 1e-3 (the paper's 1.2e-4 is for 150 epochs; in a few hundred steps 1e-3 reaches a far lower loss).
 2. A real frame: the bundled TUM RGB-D frame (tests/data/tum_rgbd, see tests/data/NOTICE), 200 points drawn
    uniformly from its depth (the paper's "random points" protocol).
 3. `pointfusion predict` on it: depth PNG (mm), .npy, colour-mapped depth, confidence, coloured PLY in demo_out/.
@@ -42,10 +43,10 @@ def find_or_train(minutes: float, retrain: bool) -> Path:
     if latest is not None:
         print(f"demo: no shipped checkpoint; reusing the demo's earlier training {latest} (--retrain to redo)")
         return latest
-    print(f"demo: no shipped small checkpoint, so training the small model (configs/small.toml) on synthetic "
-          f"scenes for {minutes:g} minutes")
+    print(f"demo: no shipped small checkpoint, so training the small model (configs/small.toml, indoor scenes, "
+          f"lr 1e-3) on synthetic scenes for {minutes:g} minutes")
     cfg = apply_overrides(load_config(ROOT / "configs" / "small.toml"),
-                          [f"output_dir={RUN}", f"max_minutes={minutes}"])
+                          [f"output_dir={RUN}", f"max_minutes={minutes}", "data.kind=indoor", "optim.lr=1e-3"])
     torch.manual_seed(cfg.seed)
     with Trainer(cfg) as trainer:
         n = sum(p.numel() for p in trainer.model.parameters())
