@@ -73,7 +73,8 @@ def _eval(args) -> int:
 
     intrinsics = _intrinsics_arg(args.intrinsics, "eval") if args.intrinsics else None
     frames, protocol = open_frames(args.data, samples=args.samples, depth_scale=args.depth_scale,
-                                   intrinsics=intrinsics, image_size=_size_arg(args.image_size, "eval"))
+                                   intrinsics=intrinsics, image_size=_size_arg(args.image_size, "eval"),
+                                   rgb_glob=args.rgb_glob, depth_glob=args.depth_glob)
     model, ckpt_path = None, None
     if not args.no_model:
         ckpt_path = _resolve(args.checkpoint)
@@ -330,6 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--depth-scale", dest="depth_scale", type=float,
                    help="rgbd: stored depth units per metre (1000 mm, 5000 TUM)")
     e.add_argument("--intrinsics", help="rgbd: fx,fy,cx,cy, 9 numbers or a file, when the folder has none")
+    e.add_argument("--rgb-glob", dest="rgb_glob", help="rgbd: colour images, a glob relative to the folder (e.g. "
+                                                       "'[0-9].png'), when their names carry no colour/rgb affix")
+    e.add_argument("--depth-glob", dest="depth_glob", help="rgbd: depth images, a glob (e.g. '*_depth.png')")
     e.add_argument("--image-size", dest="image_size", default="228,304", help="synthetic frames H,W")
     e.add_argument("--seed", type=int, default=0, help="seed of the point draws")
     e.add_argument("--device", help="model device (default CUDA when available)")

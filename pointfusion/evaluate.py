@@ -37,7 +37,8 @@ _SUMMARY = ("rmse", "mae", "rel", "delta1")
 
 
 def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Optional[float] = None,
-                intrinsics=None, image_size: Sequence[int] = (228, 304)):
+                intrinsics=None, image_size: Sequence[int] = (228, 304), rgb_glob: Optional[str] = None,
+                depth_glob: Optional[str] = None):
     """Opens a data source by its ``--data`` spec (see the module docstring).
 
     Args:
@@ -46,6 +47,8 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
         depth_scale: stored depth units per metre for ``rgbd`` (e.g. 1000 for mm, 5000 for TUM).
         intrinsics: [3, 3] array or a file, for ``rgbd`` when the folder has no intrinsics file.
         image_size: (H, W) of synthetic frames.
+        rgb_glob, depth_glob: for ``rgbd``, globs of the colour and depth images relative to the folder, when the
+            automatic pairing (``rgb/`` + ``depth/`` folders, or colour/depth affixes in the names) does not apply.
 
     Returns:
         (dataset, protocol): a map-style dataset whose items have ``rgb`` [3, H, W], ``depth`` [1, H, W] metres
@@ -70,7 +73,8 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
     from . import data
 
     if kind == "rgbd":
-        ds = data.RGBDFolder(arg, depth_scale=depth_scale, intrinsics=intrinsics)
+        ds = data.RGBDFolder(arg, depth_scale=depth_scale, intrinsics=intrinsics, rgb_pattern=rgb_glob,
+                             depth_pattern=depth_glob)
         return _Subset(ds, samples), "nyu"
     if kind == "nyu":
         return _Subset(data.NYUv2H5(arg), samples), "nyu"

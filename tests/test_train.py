@@ -253,3 +253,33 @@ def test_sigterm_stops_with_a_checkpoint(tmp_path):
     assert s["stopped"] == "signal" and s["step"] == 2
     assert ckpt.read_latest(tmp_path / "checkpoints").name == "step_00000002"
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler restored
+
+
+# ---- the real model on synthetic scenes ----------------------------------------------------------------------------
+from tiny_model import REAL, TINY, tiny_checkpoint  # noqa: E402,F401
+
+
+@REAL
+def test_real_run_validates_and_checkpoints(tiny_checkpoint):
+    run_dir = tiny_checkpoint.parent.parent
+    with open(run_dir / "val_log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["points"]) for r in rows] == [0, 16]  # one epoch, validated at both counts
+    assert all(float(r["rmse"]) > 0 and int(r["n_images"]) == 2 for r in rows)
+    cfg = config_from_dict(json.loads((tiny_checkpoint / "config.json").read_text()))
+    assert cfg.model == {"width": 0.125} and cfg.data.image_size == (32, 40)
+    index = json.loads((tiny_checkpoint / "model.index.json").read_text())
+    assert index["metadata"]["model_config"]["width"] == 0.125
+
+
+@REAL
+def test_real_training_runs_on_the_reference_ops(tmp_path):
+    import pointfusion
+
+    pointfusion.set_use_reference(True)
+    try:
+        cfg = apply_overrides(TrainConfig(), [f"output_dir={tmp_path}", "max_steps=1", "validate=false"] + TINY)
+        with Trainer(cfg) as tr:
+            assert tr.fit()["step"] == 1
+    finally:
+        pointfusion.set_use_reference(False)
