@@ -27,6 +27,8 @@ def _train(args) -> int:
 
     if args.use_reference:
         pointfusion.set_use_reference(True)
+    if args.local_rank is not None:
+        os.environ.setdefault("LOCAL_RANK", str(args.local_rank))
     overrides = list(args.set or [])
     for flag, key in (("output_dir", "output_dir"), ("max_steps", "max_steps"), ("max_minutes", "max_minutes"),
                       ("device", "device")):
@@ -165,18 +167,18 @@ def _load_points(args, image_hw, K: Optional[np.ndarray]):
     if path.is_dir():
         raise ValueError(f"pointfusion predict: --points {path}: a folder but not a COLMAP model (no cameras.bin or "
                          "cameras.txt in it or in sparse/0)")
-    if K is None:
-        raise ValueError(f"pointfusion predict: --points {path.name}: give --intrinsics (fx,fy,cx,cy, 9 numbers or "
-                         "a file); only a COLMAP model carries its own")
-    if suffix == ".ply":
-        return data.read_ply(path).points, K
     if suffix == ".bin":
         if not args.calib:
             raise ValueError(f"pointfusion predict: --points {path.name}: a KITTI velodyne scan needs --calib "
                              "(the KITTI calibration file with P2, R0_rect, Tr_velo_to_cam)")
         calib = data.read_kitti_calib(args.calib)
         pts = data.velodyne_to_camera(data.read_velodyne_bin(path), calib)
-        return pts[pts[:, 2] > 0], K
+        return pts[pts[:, 2] > 0], (K if K is not None else data.kitti_camera(calib, 2)[0])
+    if K is None:
+        raise ValueError(f"pointfusion predict: --points {path.name}: give --intrinsics (fx,fy,cx,cy, 9 numbers or "
+                         "a file); only a COLMAP model or a KITTI scan with --calib carries its own")
+    if suffix == ".ply":
+        return data.read_ply(path).points, K
     if suffix == ".npy":
         try:
             a = np.load(path, allow_pickle=False)
@@ -314,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--device", help="auto, cpu, cuda, cuda:1 (torchrun: cuda:LOCAL_RANK)")
     t.add_argument("--use-reference", action="store_true",
                    help="run every op on its pure-PyTorch reference (as POINTFUSION_USE_REFERENCE=1)")
+    # The deprecated torch.distributed.launch passes --local-rank / --local_rank; accept it (LOCAL_RANK wins).
+    t.add_argument("--local-rank", "--local_rank", dest="local_rank", type=int, help=argparse.SUPPRESS)
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="sparsity sweep: model vs baselines at 0-500 points",
@@ -356,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sparse depth PNG: stored units per metre (default 1000; 256 with --kitti)")
     p.add_argument("--colmap-image", dest="colmap_image", help="image name in the COLMAP model (default: --image's "
                                                                "file name)")
-    p.add_argument("--calib", help="KITTI calibration file for a velodyne .bin")
+    p.add_argument("--calib", help="KITTI calibration file for a velodyne .bin (its P2 gives the intrinsics)")
     p.add_argument("--kitti", action="store_true", help="write the depth PNG as metres x 256 (KITTI) instead of mm")
     p.add_argument("--out", default="predict_out", help="output folder (default predict_out)")
     p.add_argument("--device", help="default CUDA when available")

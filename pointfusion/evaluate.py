@@ -166,6 +166,9 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
     seconds = {m: 0.0 for m in methods}
     for i in range(len(frames)):
         frame = frames[i]
+        if "depth" not in frame:
+            raise ValueError(f"pointfusion eval: frame {frame.get('name', i)} has no ground-truth depth (a test "
+                             "split without groundtruth?)")
         gt = frame["depth"].float()
         K = frame["intrinsics"].float()
         H, W = gt.shape[-2:]

@@ -232,3 +232,55 @@ def test_train_killed_and_resumed_matches_an_uninterrupted_run(tmp_path):
     b, idx = ckpt.load_tensors(ckpt.read_latest(tmp_path / "cut" / "checkpoints"), "model")
     assert idx["metadata"]["progress"]["step"] == 6
     assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@REAL
+def test_eval_reads_nyu_h5_and_kitti(tmp_path, capsys):
+    """Baselines-only sweeps through the NYU h5 and KITTI depth-completion loaders (tiny fixtures made here from the
+    TUM frame): NYU in metres on the 228 x 304 crop, KITTI in mm with points from the frame's own scan."""
+    from pointfusion.data import uniform_points, points_to_depth, write_kitti_depth, write_nyu_h5, write_rgb
+
+    rgb, depth, K = tum_frame()
+    (tmp_path / "nyu" / "val" / "official").mkdir(parents=True)
+    write_nyu_h5(tmp_path / "nyu" / "val" / "official" / "00001.h5", rgb, depth)
+    code, out, err = run_cli(["eval", "--data", f"nyu:{tmp_path / 'nyu'}", "--no-model", "--counts", "32",
+                              "--patterns", "uniform", "--out", tmp_path / "o_nyu"], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "o_nyu" / "results.json").read_text())
+    assert r["units"] == "m" and r["frames"] == 1 and r["metrics"]["uniform"]["linear"]["32"]["rmse"] > 0
+
+    root = tmp_path / "kitti"
+    for d in ("image", "velodyne_raw", "groundtruth_depth", "intrinsics"):
+        (root / d).mkdir(parents=True)
+    stem = "2011_09_26_drive_0002_sync_{}_0000000005_image_02"
+    crop_rgb, crop_depth = rgb[:120, :160], depth[:120, :160]
+    scan = uniform_points(torch.from_numpy(crop_depth), torch.from_numpy(K), 300,
+                          generator=torch.Generator().manual_seed(2))
+    write_rgb(root / "image" / (stem.format("image") + ".png"), crop_rgb)
+    write_kitti_depth(root / "velodyne_raw" / (stem.format("velodyne_raw") + ".png"),
+                      points_to_depth(scan, torch.from_numpy(K), crop_depth.shape))
+    write_kitti_depth(root / "groundtruth_depth" / (stem.format("groundtruth_depth") + ".png"), crop_depth)
+    (root / "intrinsics" / (stem.format("image") + ".txt")).write_text(" ".join(f"{v:g}" for v in K.reshape(-1)))
+    code, out, err = run_cli(["eval", "--data", f"kitti:{root}", "--no-model", "--counts", "0,100", "--out",
+                              tmp_path / "o_kitti"], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "o_kitti" / "results.json").read_text())
+    assert r["protocol"] == "kitti" and r["units"] == "mm" and r["patterns"] == ["scan"]
+    assert r["metrics"]["scan"]["nearest"]["100"]["rmse"] > 10  # millimetres
+
+
+@REAL
+def test_predict_from_a_kitti_scan(tmp_path, capsys, tiny_checkpoint):
+    """The bundled KITTI frame's LiDAR scan + calibration (tests/data/kitti_object); its RGB image is not bundled, so a
+    grey image of the frame's size stands in (this checks the scan -> camera -> model path, not the quality)."""
+    from pointfusion.data import write_rgb
+
+    kitti = Path(__file__).parent / "data" / "kitti_object"
+    write_rgb(tmp_path / "grey.png", np.full((370, 1224, 3), 128, np.uint8))
+    code, out, err = run_cli(["predict", "--image", tmp_path / "grey.png", "--points", kitti / "000134.bin",
+                              "--calib", kitti / "000134.txt", "--kitti", "--checkpoint", tiny_checkpoint, "--out",
+                              tmp_path / "o", "--device", "cpu"], capsys)
+    assert code == 0, err
+    assert "metres x 256" in out
+    depth = np.load(tmp_path / "o" / "grey_depth.npy")
+    assert depth.shape == (370, 1224) and 1 < np.median(depth) < 80  # metres, street scale

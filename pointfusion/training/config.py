@@ -179,8 +179,11 @@ class TrainConfig:
 
 
 RUN_LENGTH_KEYS = ("output_dir", "epochs", "max_steps", "max_minutes", "progress", "tensorboard", "log_every",
-                   "device", "data.num_workers", "checkpoint.every_steps", "checkpoint.keep_last")
-"""Keys that may differ between a run and its ``--resume`` without changing the result."""
+                   "device", "validate", "find_unused_parameters", "data.num_workers", "data.val_samples",
+                   "data.val_points", "data.val_pattern", "checkpoint.every_steps", "checkpoint.keep_last",
+                   "checkpoint.shard_mib", "checkpoint.weights_dtype", "checkpoint.training_state")
+"""Keys that may differ between a run and its ``--resume`` without changing the trained weights (run length,
+logging, validation, checkpoint format)."""
 
 
 # ---- dict <-> dataclass ----------------------------------------------------------------------------------------

@@ -9,7 +9,9 @@ validated and a checkpoint is written; also every ``checkpoint.every_steps`` ste
 **Exact resume.** A checkpoint holds the float32 weights, Adam's state, the scheduler, the RNG states (torch CPU
 and CUDA, numpy, python) and the stream position (the next sample index). Data depends only on the sample index,
 so an interrupted run resumed from its checkpoint ends with bitwise the same weights as an uninterrupted one (on
-the same device type, world size and thread count; tested on the CPU).
+the same device type, world size and thread count; tested on the CPU). On CUDA, kernels with floating-point atomics
+(some backward passes) make even two uninterrupted runs differ in the last bits; the resumed run still continues
+from exactly the saved state and data position.
 
 **Distributed.** Under ``torchrun`` (``RANK``, ``LOCAL_RANK``, ``WORLD_SIZE`` in the environment; never a
 ``--local-rank`` argument) each process joins the process group (NCCL on CUDA, gloo on the CPU), takes
@@ -527,6 +529,24 @@ class Trainer:
         loss_sum = torch.zeros((), device=self.device)
         n_logged, t_log = 0, time.monotonic()
         saved_at = -1
+
+        def log_row(epoch: int) -> float:
+            nonlocal n_logged, t_log
+            mean = float(loss_sum) / n_logged
+            dt = time.monotonic() - t_log
+            train_log.write({"step": self.step, "epoch": epoch, "samples": self.samples_seen,
+                             "lr": f"{self.lr():.6g}", "loss": f"{mean:.6f}",
+                             "samples_per_s": f"{n_logged * self.global_batch / dt:.2f}",
+                             "seconds": f"{self.train_seconds:.1f}"})
+            if tb is not None:
+                tb.add_scalar("train/loss", mean, self.step)
+                tb.add_scalar("train/lr", self.lr(), self.step)
+            if bar is not None:
+                bar.set_postfix(loss=f"{mean:.4f}", epoch=epoch)
+            loss_sum.zero_()
+            n_logged, t_log = 0, time.monotonic()
+            return mean
+
         batches = self._batches()
         try:
             while self.step < self.total_steps:
@@ -540,19 +560,7 @@ class Trainer:
                 loss_sum += loss
                 n_logged += 1
                 if main and (self.step % cfg.log_every == 0 or self.step == self.total_steps):
-                    last_loss = float(loss_sum) / n_logged
-                    dt = time.monotonic() - t_log
-                    row = {"step": self.step, "epoch": epoch, "samples": self.samples_seen, "lr": f"{self.lr():.6g}",
-                           "loss": f"{last_loss:.6f}", "samples_per_s": f"{n_logged * self.global_batch / dt:.2f}",
-                           "seconds": f"{self.train_seconds:.1f}"}
-                    train_log.write(row)
-                    if tb is not None:
-                        tb.add_scalar("train/loss", last_loss, self.step)
-                        tb.add_scalar("train/lr", self.lr(), self.step)
-                    if bar is not None:
-                        bar.set_postfix(loss=f"{last_loss:.4f}", epoch=epoch)
-                    loss_sum.zero_()
-                    n_logged, t_log = 0, time.monotonic()
+                    last_loss = log_row(epoch)
                 if bar is not None:
                     bar.update(1)
                 epoch_done = self.epoch > epoch
@@ -574,6 +582,8 @@ class Trainer:
                 stop = self._agree(over_time or self._stop_signal is not None)
                 periodic = cfg.checkpoint.every_steps and self.step % cfg.checkpoint.every_steps == 0
                 if epoch_done or periodic or stop or self.step == self.total_steps:
+                    if main and stop and n_logged:  # the log ends where the checkpoint is
+                        last_loss = log_row(epoch)
                     last_ckpt = self.save_checkpoint()
                     saved_at = self.step
                 if stop:
@@ -583,7 +593,7 @@ class Trainer:
                 if cfg.max_steps and self.step >= cfg.max_steps and \
                         self.step < math.ceil(cfg.epochs * cfg.epoch_samples / self.global_batch):
                     stopped = "max_steps"
-            if saved_at != self.step:
+            if saved_at != self.step:  # resumed a finished run: the loop did not run
                 last_ckpt = self.save_checkpoint()
         finally:
             batches.close()  # shuts the DataLoader workers down
