@@ -324,7 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="RMSE etc. at several point counts and patterns for the model and the baselines "
                                    "(nearest, linear, ipbasic); writes results.json, results.md, rmse_vs_points.png.")
     e.add_argument("--data", default="synthetic",
-                   help="synthetic[:indoor|:outdoor] (test split), rgbd:FOLDER, nyu:PATH, kitti:FOLDER")
+                   help="synthetic[:indoor|:outdoor] (test split), rgbd:FOLDER, nyu:PATH, kitti:FOLDER, "
+                        "kitti-lidar:FOLDER (scan-only KITTI frames, 20%% of the scan held out as ground truth)")
     e.add_argument("--checkpoint", help="model checkpoint (default: the shipped one)")
     e.add_argument("--no-model", action="store_true", help="baselines only")
     e.add_argument("--counts", default="0,2,32,200,500", help="point counts (default 0,2,32,200,500)")

@@ -11,7 +11,8 @@ KITTI, the devkit's (RMSE/MAE in mm).
 Data sources (``--data``): ``synthetic`` (the synthetic ``test`` split: seeds never used in training;
 ``synthetic:indoor`` / ``synthetic:outdoor`` for one kind), ``rgbd:FOLDER`` (:class:`pointfusion.data.RGBDFolder`:
 RGB + depth PNGs + intrinsics, e.g. the sets in ``../shared/data/rgbd``), ``nyu:PATH`` (sparse-to-dense h5, the
-228 x 304 crop), ``kitti:FOLDER`` (depth-completion layout). Outputs: ``results.json``, ``results.md`` (RMSE and
+228 x 304 crop), ``kitti:FOLDER`` (depth-completion layout), ``kitti-lidar:FOLDER`` (KITTI frames with a scan but no
+dense ground truth: 20% of the projected scan held out as ground truth, :class:`KittiLidarHoldout`). Outputs: ``results.json``, ``results.md`` (RMSE and
 delta1 tables) and ``rmse_vs_points.png`` (RMSE vs points, one curve per method, as the paper's Fig. 7c; needs
 matplotlib, skipped with a message without it).
 """
@@ -29,7 +30,7 @@ import torch
 from torch import Tensor, nn
 
 __all__ = ["DEFAULT_COUNTS", "DEFAULT_PATTERNS", "open_frames", "evaluate", "markdown_report", "plot_rmse",
-           "write_report"]
+           "write_report", "KittiLidarHoldout"]
 
 DEFAULT_COUNTS = (0, 2, 32, 200, 500)
 DEFAULT_PATTERNS = ("uniform", "sfm", "lidar")
@@ -42,7 +43,8 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
     """Opens a data source by its ``--data`` spec (see the module docstring).
 
     Args:
-        spec: ``synthetic[:indoor|:outdoor]``, ``rgbd:FOLDER``, ``nyu:PATH``, ``kitti:FOLDER``.
+        spec: ``synthetic[:indoor|:outdoor]``, ``rgbd:FOLDER``, ``nyu:PATH``, ``kitti:FOLDER``,
+            ``kitti-lidar:FOLDER``.
         samples: number of synthetic frames (default 100); for the others, None = all frames.
         depth_scale: stored depth units per metre for ``rgbd`` (e.g. 1000 for mm, 5000 for TUM).
         intrinsics: [3, 3] array or a file, for ``rgbd`` when the folder has no intrinsics file.
@@ -80,7 +82,56 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
         return _Subset(data.NYUv2H5(arg), samples), "nyu"
     if kind == "kitti":
         return _Subset(data.KittiDepthCompletion(arg), samples), "kitti"
-    raise ValueError(f"pointfusion eval: --data {spec!r}: unknown source {kind!r} (synthetic, rgbd, nyu, kitti)")
+    if kind == "kitti-lidar":
+        return _Subset(KittiLidarHoldout(arg), samples), "kitti"
+    raise ValueError(f"pointfusion eval: --data {spec!r}: unknown source {kind!r} (synthetic, rgbd, nyu, kitti, "
+                     "kitti-lidar)")
+
+
+class KittiLidarHoldout(torch.utils.data.Dataset):
+    """KITTI frames with a LiDAR scan but no dense ground truth (e.g. the 3D-object set): 20% of the scan's
+    projected points, drawn with a fixed seed per frame, are held out as the ground truth; the other 80% are the
+    input pool (pattern ``scan``).
+
+    Args:
+        root: a folder of ``<id>.png`` (left colour image), ``<id>.bin`` (velodyne scan) and ``<id>.txt`` (KITTI
+            calibration with P2, R0_rect, Tr_velo_to_cam).
+        holdout: fraction of the projected points held out as ground truth.
+
+    Items: ``rgb``, ``depth`` (the held-out points splatted, nearest per pixel, 0 elsewhere), ``intrinsics`` (from
+    P2), ``points`` (the remaining points inside the image), ``name``.
+    """
+
+    def __init__(self, root, holdout: float = 0.2):
+        root = Path(root)
+        self.ids = sorted(p.stem for p in root.glob("*.bin") if (root / f"{p.stem}.png").is_file()
+                          and (root / f"{p.stem}.txt").is_file())
+        if not self.ids:
+            raise FileNotFoundError(f"pointfusion eval: kitti-lidar:{root}: no <id>.png + <id>.bin + <id>.txt "
+                                    "frames there")
+        self.root, self.holdout = root, float(holdout)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __getitem__(self, i: int) -> dict:
+        from . import data
+        from .training.data import mix_seed
+
+        fid = self.ids[i]
+        rgb = torch.from_numpy(data.read_rgb(self.root / f"{fid}.png")).permute(2, 0, 1).float() / 255
+        calib = data.read_kitti_calib(self.root / f"{fid}.txt")
+        K = torch.from_numpy(np.asarray(data.kitti_camera(calib, 2)[0], np.float32))
+        pts = torch.from_numpy(data.velodyne_to_camera(data.read_velodyne_bin(self.root / f"{fid}.bin"), calib))
+        H, W = rgb.shape[-2:]
+        uv, z = data.project(pts, K)
+        pix = data.pixel_index(uv)
+        inside = (z > 0) & (pix[:, 0] >= 0) & (pix[:, 0] < W) & (pix[:, 1] >= 0) & (pix[:, 1] < H)
+        pts = pts[inside]
+        gen = torch.Generator().manual_seed(mix_seed(0x4B1, i))
+        held = torch.rand(len(pts), generator=gen) < self.holdout
+        return {"rgb": rgb, "depth": data.points_to_depth(pts[held], K, (H, W))[None], "intrinsics": K,
+                "points": pts[~held], "name": fid}
 
 
 class _Subset(torch.utils.data.Dataset):

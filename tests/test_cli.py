@@ -284,3 +284,26 @@ def test_predict_from_a_kitti_scan(tmp_path, capsys, tiny_checkpoint):
     assert "metres x 256" in out
     depth = np.load(tmp_path / "o" / "grey_depth.npy")
     assert depth.shape == (370, 1224) and 1 < np.median(depth) < 80  # metres, street scale
+
+
+@REAL
+def test_eval_kitti_lidar_holdout(tmp_path, capsys):
+    """A scan-only KITTI frame (tests/data/kitti_object; a grey image stands in for its RGB): 20% of the projected
+    scan is the ground truth, the rest the input pool."""
+    import shutil
+
+    from pointfusion.data import write_rgb
+    from pointfusion.evaluate import KittiLidarHoldout
+
+    kitti = Path(__file__).parent / "data" / "kitti_object"
+    for ext in ("bin", "txt"):
+        shutil.copy(kitti / f"000134.{ext}", tmp_path / f"000134.{ext}")
+    write_rgb(tmp_path / "000134.png", np.full((370, 1224, 3), 128, np.uint8))
+    frame = KittiLidarHoldout(tmp_path)[0]
+    n_gt, n_in = int((frame["depth"] > 0).sum()), len(frame["points"])
+    assert 0.15 < n_gt / (n_gt + n_in) < 0.25  # about 20% held out (a few pixels take two points)
+    code, out, err = run_cli(["eval", "--data", f"kitti-lidar:{tmp_path}", "--no-model", "--counts", "0,500",
+                              "--baselines", "nearest", "--out", tmp_path / "o"], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert r["units"] == "mm" and r["metrics"]["scan"]["nearest"]["500"]["rmse"] > 100
