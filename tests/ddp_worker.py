@@ -1,10 +1,9 @@
 """One rank of the 2-process DDP test (launched by tests/test_ddp.py through torchrun; not a test itself).
 
-    python -m torch.distributed.run --nproc_per_node=2 tests/ddp_worker.py OUT STEPS MODEL
+    python -m torch.distributed.run --standalone --nproc_per_node=2 tests/ddp_worker.py OUT STEPS
 
-Trains STEPS steps of MODEL (``standin`` or ``pointfusion``: the real model at width 0.125 on synthetic scenes)
-with gloo on the CPU, then writes ``OUT/rank<r>.pt`` (this rank's final weights) and ``OUT/indices<r>.json`` (the
-stream indices this rank trained on).
+Trains STEPS steps of Point-Fusion (width 0.125, 32 x 40 synthetic scenes) with gloo on the CPU, then writes
+``OUT/rank<r>.pt`` (this rank's final weights) and ``OUT/indices<r>.json`` (the stream indices it trained on).
 """
 from __future__ import annotations
 
@@ -16,7 +15,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from train_standins import StandInDepthModel, StandInStream  # noqa: E402
+from tiny_model import TINY  # noqa: E402
 
 from pointfusion.training import TrainConfig, Trainer, apply_overrides  # noqa: E402
 
@@ -32,24 +31,15 @@ class RecordingStream(torch.utils.data.Dataset):
 
     def __getitems__(self, indices):
         self.seen.extend(int(i) for i in indices)
-        return self.inner.__getitems__(indices) if hasattr(self.inner, "__getitems__") \
-            else [self.inner[i] for i in indices]
+        return self.inner.__getitems__(indices)
 
 
 def main():
-    out, steps, kind = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+    out, steps = Path(sys.argv[1]), int(sys.argv[2])
     rank = int(os.environ["RANK"])
-    torch.set_num_threads(1)
-    base = [f"output_dir={out / 'run'}", "batch_size=2", f"max_steps={steps}", "epoch_samples=1000",
-            "data.num_workers=0", "progress=false", "log_every=1", "tensorboard=false", "device=cpu"]
-    if kind == "standin":
-        cfg = apply_overrides(TrainConfig(), base + ["validate=false"])
-        model, stream = StandInDepthModel(), StandInStream()
-    else:
-        cfg = apply_overrides(TrainConfig(), base + ["model.width=0.125", "data.image_size=32,40", "data.shadows=false",
-                                                     "data.points_max=40", "validate=false"])
-        model, stream = None, None
-    with Trainer(cfg, model=model, train_data=stream, val_data=[]) as tr:
+    cfg = apply_overrides(TrainConfig(), TINY + [f"output_dir={out / 'run'}", f"max_steps={steps}",
+                                                 "epoch_samples=1000", "validate=false"])
+    with Trainer(cfg, val_data=[]) as tr:
         tr.train_data = RecordingStream(tr.train_data)
         tr.fit()
         torch.save(tr.model.state_dict(), out / f"rank{rank}.pt")

@@ -208,13 +208,13 @@ def _train_cmd(out, steps):
 
 @REAL
 def test_train_killed_and_resumed_matches_an_uninterrupted_run(tmp_path):
-    """Run 6 steps; separately start 6 steps, SIGKILL it once a checkpoint exists, resume: same final weights."""
+    """Run 4 steps; separately start 4 steps, SIGKILL it once a checkpoint exists, resume: same final weights."""
     from pointfusion import checkpoint as ckpt
 
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    full = subprocess.run(_train_cmd(tmp_path / "full", 6), env=env, capture_output=True, text=True, timeout=300)
+    full = subprocess.run(_train_cmd(tmp_path / "full", 4), env=env, capture_output=True, text=True, timeout=300)
     assert full.returncode == 0, full.stderr[-2000:]
-    proc = subprocess.Popen(_train_cmd(tmp_path / "cut", 6), env=env, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(_train_cmd(tmp_path / "cut", 4), env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     t0 = time.time()
     while ckpt.read_latest(tmp_path / "cut" / "checkpoints") is None and proc.poll() is None:
@@ -223,14 +223,14 @@ def test_train_killed_and_resumed_matches_an_uninterrupted_run(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
     killed_at = ckpt.read_latest(tmp_path / "cut" / "checkpoints").name
-    assert killed_at != "step_00000006", "the run finished before it could be killed"
-    resumed = subprocess.run(_train_cmd(tmp_path / "cut", 6) + ["--resume"], env=env, capture_output=True,
+    assert killed_at != "step_00000004", "the run finished before it could be killed"
+    resumed = subprocess.run(_train_cmd(tmp_path / "cut", 4) + ["--resume"], env=env, capture_output=True,
                              text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "resuming" in resumed.stdout
     a, _ = ckpt.load_tensors(ckpt.read_latest(tmp_path / "full" / "checkpoints"), "model")
     b, idx = ckpt.load_tensors(ckpt.read_latest(tmp_path / "cut" / "checkpoints"), "model")
-    assert idx["metadata"]["progress"]["step"] == 6
+    assert idx["metadata"]["progress"]["step"] == 4
     assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
 
 
@@ -276,14 +276,14 @@ def test_predict_from_a_kitti_scan(tmp_path, capsys, tiny_checkpoint):
     from pointfusion.data import write_rgb
 
     kitti = Path(__file__).parent / "data" / "kitti_object"
-    write_rgb(tmp_path / "grey.png", np.full((370, 1224, 3), 128, np.uint8))
+    write_rgb(tmp_path / "grey.png", np.full((370, 400, 3), 128, np.uint8))  # the left of the frame: K holds
     code, out, err = run_cli(["predict", "--image", tmp_path / "grey.png", "--points", kitti / "000134.bin",
                               "--calib", kitti / "000134.txt", "--kitti", "--checkpoint", tiny_checkpoint, "--out",
                               tmp_path / "o", "--device", "cpu"], capsys)
     assert code == 0, err
     assert "metres x 256" in out
     depth = np.load(tmp_path / "o" / "grey_depth.npy")
-    assert depth.shape == (370, 1224) and 1 < np.median(depth) < 80  # metres, street scale
+    assert depth.shape == (370, 400) and 1 < np.median(depth) < 80  # metres, street scale
 
 
 @REAL

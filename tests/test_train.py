@@ -209,8 +209,8 @@ def test_strip_prefixes():
 @pytest.mark.parametrize("extra", [[], ["checkpoint.weights_dtype=bfloat16", "checkpoint.shard_mib=0.01"],
                                    ["data.num_workers=1"]], ids=["fp32", "bf16-sharded", "workers"])
 def test_resume_is_exact(tmp_path, extra):
-    steps = 6  # crosses an epoch boundary (10 samples / epoch, 3 per step) with a decaying LR
-    lr = ["optim.lr_decay_start=1", "optim.lr_decay_every=1", "optim.lr_decay=0.5", "optim.lr=0.01"]
+    steps = 4  # crosses an epoch boundary (6 samples / epoch, 3 per step) with a decaying LR
+    lr = ["optim.lr_decay_start=1", "optim.lr_decay_every=1", "optim.lr_decay=0.5", "optim.lr=0.01", "epoch_samples=6"]
     full, _ = run(make_cfg(tmp_path / "full", f"max_steps={steps}", *lr, *extra))
     half, s = run(make_cfg(tmp_path / "part", f"max_steps={steps // 2}", *lr, *extra))
     assert s["stopped"] == "max_steps" and s["step"] == steps // 2

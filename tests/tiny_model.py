@@ -30,15 +30,21 @@ TINY = ["batch_size=2", "model.width=0.125", "data.image_size=32,40", "data.shad
 """Overrides of a tiny, fast training run (2 steps per epoch)."""
 
 
+_made: dict = {}
+
+
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tmp_path_factory) -> Path:
-    """A checkpoint directory of a 2-step tiny run (one epoch, validated)."""
+    """A checkpoint directory of a 2-step tiny run (one epoch, validated); made once per session, although each
+    test module that imports this fixture registers its own copy."""
     from pointfusion.training import TrainConfig, Trainer, apply_overrides
 
-    out = tmp_path_factory.mktemp("tiny_run")
-    torch.manual_seed(0)
-    with Trainer(apply_overrides(TrainConfig(), [f"output_dir={out}", "max_steps=2"] + TINY)) as tr:
-        return Path(tr.fit()["checkpoint"])
+    if "path" not in _made:
+        out = tmp_path_factory.mktemp("tiny_run")
+        torch.manual_seed(0)
+        with Trainer(apply_overrides(TrainConfig(), [f"output_dir={out}", "max_steps=2"] + TINY)) as tr:
+            _made["path"] = Path(tr.fit()["checkpoint"])
+    return _made["path"]
 
 
 def tum_frame():

@@ -247,6 +247,12 @@ class Trainer:
         self.step = 0
         self.samples_seen = 0
         self.train_seconds = 0.0
+        workers = config.data.num_workers if config.data.render_device == "cpu" else 0
+        if self.device.type == "cpu" and workers:
+            # Leave a core to each renderer worker: oversubscribed OpenMP threads spin at barriers and can make
+            # a step several times slower (seen on 2-core machines).
+            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+            torch.set_num_threads(max(1, min(torch.get_num_threads(), cores - workers)))
         render_dev = self.device if config.data.render_device == "train" else "cpu"
         self.train_data = train_data if train_data is not None else SyntheticTrainingStream(
             config.data, seed=config.seed, device=render_dev)
