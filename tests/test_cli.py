@@ -2,6 +2,7 @@
 train killed mid-run and resumed (bitwise the same weights), error messages for bad inputs, info, bench."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import signal
@@ -169,7 +170,10 @@ def test_eval_sweep_json_and_markdown(tmp_path, capsys, tiny_checkpoint):
     assert m["nearest"]["8"]["rmse"] > 0
     md = (tmp_path / "results.md").read_text()
     assert "| method | 0 | 8 |" in md and "| linear | n/a |" in md and "RMSE (m" in md
-    assert (tmp_path / "rmse_vs_points.png").stat().st_size > 1000
+    if importlib.util.find_spec("matplotlib") is not None:  # the plot is optional (the [train] extra)
+        assert (tmp_path / "rmse_vs_points.png").stat().st_size > 1000
+    else:
+        assert not (tmp_path / "rmse_vs_points.png").exists() and "matplotlib" in out + err
     # the real frame through the RGB-D folder loader, baselines only
     code, out, err = run_cli(["eval", "--data", f"rgbd:{TUM}", "--no-model", "--counts", "32", "--patterns",
                               "uniform", "--out", tmp_path / "tum"], capsys)
