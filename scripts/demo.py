@@ -46,7 +46,8 @@ def find_or_train(minutes: float, retrain: bool) -> Path:
     print(f"demo: no shipped small checkpoint, so training the small model (configs/small.toml, indoor scenes, "
           f"lr 1e-3) on synthetic scenes for {minutes:g} minutes")
     cfg = apply_overrides(load_config(ROOT / "configs" / "small.toml"),
-                          [f"output_dir={RUN}", f"max_minutes={minutes}", "data.kind=indoor", "optim.lr=1e-3"])
+                          [f"output_dir={RUN}", f"max_minutes={minutes}", "data.kind=indoor", "optim.lr=1e-3",
+                           "tensorboard=false"])
     torch.manual_seed(cfg.seed)
     with Trainer(cfg) as trainer:
         n = sum(p.numel() for p in trainer.model.parameters())
