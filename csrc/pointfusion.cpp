@@ -7,6 +7,16 @@ TORCH_LIBRARY(pointfusion, m) {
   // kNN over padded, variable-length clouds; see include/pointfusion/ops.h.
   m.def("knn(Tensor queries, Tensor points, Tensor? queries_lengths, Tensor? points_lengths, int k)"
         " -> (Tensor dist, Tensor idx)");
+  // Points <-> image grid (projection, sparse depth, scatter, gather); see include/pointfusion/ops.h.
+  m.def("project_points(Tensor points, Tensor intrinsics, Tensor? extrinsics, Tensor? lengths, SymInt height,"
+        " SymInt width) -> (Tensor uv, Tensor depth, Tensor pix)");
+  m.def("sparse_depth(Tensor pix, Tensor depth, SymInt height, SymInt width, str reduce)"
+        " -> (Tensor depth_map, Tensor mask)");
+  m.def("scatter_to_image(Tensor features, Tensor pix, SymInt height, SymInt width, str reduce) -> Tensor");
+  m.def("_scatter_to_image_backward(Tensor grad_out, Tensor pix, Tensor? features, Tensor? out, str reduce)"
+        " -> Tensor");
+  m.def("gather_from_image(Tensor image, Tensor pix) -> Tensor");
+  m.def("_gather_from_image_backward(Tensor grad_out, Tensor pix, SymInt height, SymInt width) -> Tensor");
   // FKAConv alignment MLP: layer-2 statistics per row, and the fused alignment + aggregation F = X^T A, each with
   // its backward op; see include/pointfusion/ops.h and docs/fkaconv.md.
   m.def("fkaconv_stats(Tensor u, Tensor w, Tensor idx, Tensor fc1, Tensor norm1, Tensor fc2)"

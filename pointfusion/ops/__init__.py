@@ -2,8 +2,11 @@
 
 Importing this package runs every Python-side registration; ``pointfusion/__init__`` loads ``_C`` first.
 """
-from .knn import KNN, knn
 from .fkaconv import fkaconv
+from .knn import KNN, knn
+from .projection import Projection, SparseDepthMap, project_points, scale_intrinsics, sparse_depth
 from .sampling import sample_support
+from .scatter import gather_from_image, scatter_to_image
 
-__all__ = ["KNN", "knn", "fkaconv", "sample_support"]
+__all__ = ["KNN", "knn", "Projection", "SparseDepthMap", "project_points", "scale_intrinsics", "sparse_depth",
+           "scatter_to_image", "gather_from_image", "fkaconv", "sample_support"]
