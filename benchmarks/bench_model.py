@@ -1,13 +1,25 @@
-"""PointFusion model benchmark: forward (eval) and forward+backward (train) time and peak memory, float32 and
-bf16 autocast, for a few input sizes and point counts. Prints a table, writes benchmarks/results/model_<dev>.json.
+"""PointFusion model benchmark (issue 7, measure 2): inference latency, eager and compiled, training throughput and
+peak memory, and a profile of which ops take the time. Prints tables, writes benchmarks/results/model_<dev>.json.
 
-    python benchmarks/bench_model.py --device cuda [--quick] [--out DIR]
+    python benchmarks/bench_model.py --device cuda [--quick] [--out DIR] [--suites latency,train,compile,profile]
+
+Suites:
+  latency  eval forward (``torch.no_grad``), 228x304 and 352x1216, N in {0, 32, 500, 5000}, batch 1 and 8,
+           float32 and bf16 autocast, eager.
+  train    forward + backward + Adam step, batch 32 (8 on the CPU) at 228x304 with 500 points: images/s, peak memory.
+  compile  eval forward under ``torch.compile(fullgraph=True)``: mode "default" and "reduce-overhead" (CUDA graphs),
+           228x304 with 500 points at batch 1 (the <= 5 ms target), float32 and bf16.
+  profile  torch.profiler of the eager forward at 228x304, 500 points, batch 1: the top ops by self device time,
+           with ours (pointfusion::*) marked.
+The model is the default (width 1.0, 8.85M parameters) on CUDA, width 0.25 on the CPU.
 """
 from __future__ import annotations
 
 import argparse
+import time
 
 import torch
+import torch.nn.functional as F
 
 from common import Row, median_ms, peak_mem_mb, print_table, write_json
 
@@ -16,6 +28,7 @@ from pointfusion.models import PointFusion, PointFusionConfig
 
 
 def make_batch(B, H, W, N, device):
+    """Random image, N points spread over the image at depths 1-5, NYU-like intrinsics, dense ground truth."""
     g = torch.Generator().manual_seed(0)
     f = 0.8 * W
     K = torch.tensor([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]]).expand(B, 3, 3).contiguous()
@@ -27,57 +40,163 @@ def make_batch(B, H, W, N, device):
     return rgb.to(device), pts.to(device), K.to(device), gt.to(device)
 
 
-def run(device, quick, out_dir):
-    width = 1.0 if device == "cuda" else 0.25
-    cases = [(1, 228, 304, 500), (8, 228, 304, 500), (8, 228, 304, 0), (32, 228, 304, 500), (1, 352, 1216, 5000)]
-    if quick or device == "cpu":
-        cases = [(1, 228, 304, 500), (8, 228, 304, 500)]
-    rows = []
-    for B, H, W, N in cases:
-        rgb, pts, K, gt = make_batch(B, H, W, N, device)
-        model = PointFusion(PointFusionConfig(width=width)).to(device)
-        n_params = sum(p.numel() for p in model.parameters())
-        for dtype in (torch.float32, torch.bfloat16):
-            shape = dict(B=B, H=H, W=W, N=N, width=width, params=n_params, dtype=str(dtype).split(".")[-1])
-            amp = dict(device_type=device, dtype=torch.bfloat16, enabled=dtype == torch.bfloat16)
+def amp_ctx(device, dtype):
+    return torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=dtype == torch.bfloat16)
 
-            def fwd():
-                model.eval()
-                with torch.no_grad(), torch.autocast(**amp):
-                    return model(rgb, pts, K)["depth"]
 
-            def train_step():
-                model.train()
-                with torch.autocast(**amp):
-                    out = model(rgb, pts, K)
-                    loss = multiscale_loss(out["multiscale"], gt)
-                loss.backward()
-                model.zero_grad(set_to_none=True)
-                return loss.detach()
+def dname(dtype):
+    return str(dtype).split(".")[-1]
 
-            for mode, fn in (("forward (eval)", fwd), ("forward+backward", train_step)):
-                if mode == "forward+backward" and B == 1 and H > 300:
-                    continue
-                row = Row(case=f"B{B} {H}x{W} N{N} {shape['dtype']}", method=mode, shape=shape)
-                try:
-                    row.median_ms = median_ms(fn, device, min_run_time=0.5)
-                    row.peak_mem_mb = peak_mem_mb(fn, device)
-                    row.extra["images_per_s"] = B / (row.median_ms * 1e-3)
-                except RuntimeError as err:
-                    row.note = f"failed: {str(err).splitlines()[0][:90]}"
-                rows.append(row)
-        del model
+
+def _run(row, fn, device, min_time, batch):
+    try:
+        row.median_ms = median_ms(fn, device, min_run_time=min_time)
+        row.peak_mem_mb = peak_mem_mb(fn, device)
+        row.extra["images_per_s"] = batch / (row.median_ms * 1e-3)
+    except (RuntimeError, AssertionError) as err:
+        row.note = f"failed: {str(err).splitlines()[0][:90]}"
         if device == "cuda":
             torch.cuda.empty_cache()
-    print_table(rows, f"PointFusion (width {width}) on {device} "
-                      f"({torch.cuda.get_device_name(0) if device == 'cuda' else 'CPU'}, torch {torch.__version__})")
-    write_json("model", device, rows, out_dir)
+    return row
 
 
-if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__)
+def suite_latency(model, device, quick):
+    sizes = [(228, 304), (352, 1216)]
+    counts = [0, 32, 500, 5000]
+    batches = [1, 8]
+    if quick or device == "cpu":
+        sizes, counts, batches = [(228, 304)], [0, 500], [1]
+    rows = []
+    model.eval()
+    for H, W in sizes:
+        for N in counts:
+            for B in batches:
+                rgb, pts, K, _ = make_batch(B, H, W, N, device)
+                for dtype in (torch.float32, torch.bfloat16):
+                    def fwd():
+                        with torch.no_grad(), amp_ctx(device, dtype):
+                            return model(rgb, pts, K)["depth"]
+                    row = Row(f"B{B} {H}x{W} N{N} {dname(dtype)}", "eager", dict(B=B, H=H, W=W, N=N, dtype=dname(dtype)))
+                    rows.append(_run(row, fwd, device, 0.3, B))
+    return rows
+
+
+def suite_train(model, device, quick):
+    B = 32 if device == "cuda" else 8
+    H, W, N = 228, 304, 500
+    rgb, pts, K, gt = make_batch(B, H, W, N, device)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-5)
+    rows = []
+    model.train()
+    for dtype in (torch.float32, torch.bfloat16):
+        def step():
+            with amp_ctx(device, dtype):
+                out = model(rgb, pts, K)
+                H0, W0 = out["multiscale"][0].shape[-2:]  # the model's padded grid (bottom/right), as the Trainer
+                loss = multiscale_loss(out["multiscale"], F.pad(gt, (0, W0 - W, 0, H0 - H)))
+            loss.backward()
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+            return loss.detach()
+        row = Row(f"B{B} {H}x{W} N{N} {dname(dtype)}", "train step", dict(B=B, H=H, W=W, N=N, dtype=dname(dtype)))
+        rows.append(_run(row, step, device, 1.0 if not quick else 0.3, B))
+    model.eval()
+    return rows
+
+
+def suite_compile(model, device, quick):
+    # Two cold compiles (fp32, bf16); "reduce-overhead" reuses the same Inductor graphs from the FX graph cache.
+    cases = [(1, torch.float32), (1, torch.bfloat16)]
+    modes = ["default", "reduce-overhead"] if device == "cuda" else ["default"]
+    if quick:
+        cases, modes = cases[:1], modes[:1]
+    H, W, N = 228, 304, 500
+    rows = []
+    model.eval()
+    for mode in modes:
+        for B, dtype in cases:
+            torch._dynamo.reset()
+            rgb, pts, K, _ = make_batch(B, H, W, N, device)
+            compiled = torch.compile(model, fullgraph=True, mode=mode, dynamic=False)
+
+            def fwd():
+                with torch.no_grad(), amp_ctx(device, dtype):
+                    return compiled(rgb, pts, K)["depth"].clone()  # clone: CUDA-graph outputs are overwritten
+            row = Row(f"B{B} {H}x{W} N{N} {dname(dtype)}", f"compiled {mode}",
+                      dict(B=B, H=H, W=W, N=N, dtype=dname(dtype), mode=mode))
+            t0 = time.perf_counter()
+            try:
+                for _ in range(3):  # compile, then warm (CUDA graphs record on the second or third call)
+                    fwd()
+                row.extra["compile_s"] = round(time.perf_counter() - t0, 1)
+            except Exception as err:  # noqa: BLE001 - report any compiler failure in the table
+                row.note = f"compile failed: {type(err).__name__}: {str(err).splitlines()[0][:80]}"
+                rows.append(row)
+                continue
+            rows.append(_run(row, fwd, device, 0.5, B))
+    torch._dynamo.reset()
+    return rows
+
+
+def suite_profile(model, device, quick, top=12):
+    from torch.profiler import ProfilerActivity, profile
+
+    B, H, W, N = 1, 228, 304, 500
+    rgb, pts, K, _ = make_batch(B, H, W, N, device)
+    model.eval()
+    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if device == "cuda" else [])
+    with torch.no_grad():
+        for _ in range(3):
+            model(rgb, pts, K)
+        with profile(activities=acts) as prof:
+            for _ in range(10):
+                model(rgb, pts, K)
+            if device == "cuda":
+                torch.cuda.synchronize()
+    attr = "self_device_time_total" if device == "cuda" else "self_cpu_time_total"
+    events = [e for e in prof.key_averages() if getattr(e, attr, 0) > 0]
+    # device time is attributed to the kernels; keep aten::/pointfusion:: ops (CPU-side names) for the CPU
+    events.sort(key=lambda e: getattr(e, attr), reverse=True)
+    total = sum(getattr(e, attr) for e in events) or 1
+    rows = []
+    for rank, e in enumerate(events[:top], 1):
+        ms = getattr(e, attr) / 1e3 / 10
+        rows.append(Row(f"#{rank} {e.key[:30]}", "profile", dict(B=B, H=H, W=W, N=N),
+                        median_ms=ms, note=f"{100 * getattr(e, attr) / total:.1f}% of device time"
+                        + ("  <- ours" if "pointfusion" in e.key.lower() or "fka" in e.key.lower()
+                           or "knn" in e.key.lower() else ""),
+                        extra={"name": e.key, "calls_per_forward": e.count / 10}))
+    return rows
+
+
+SUITES = {"latency": suite_latency, "train": suite_train, "compile": suite_compile, "profile": suite_profile}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--suites", default="latency,train,compile,profile")
+    ap.add_argument("--width", type=float, default=None, help="model width (default 1.0 on CUDA, 0.25 on the CPU)")
     args = ap.parse_args()
-    run(args.device, args.quick, args.out)
+    device = args.device
+    width = args.width if args.width is not None else (1.0 if device == "cuda" else 0.25)
+    torch.manual_seed(0)
+    model = PointFusion(PointFusionConfig(width=width)).to(device)
+    n_params = sum(p.numel() for p in model.parameters())
+    rows = []
+    for name in args.suites.split(","):
+        t0 = time.perf_counter()
+        new = SUITES[name](model, device, args.quick)
+        for r in new:
+            r.shape.update(width=width, params=n_params, suite=name)
+        rows += new
+        gpu = torch.cuda.get_device_name(0) if device == "cuda" else "CPU"
+        print_table(new, f"PointFusion {name} (width {width}, {n_params:,} params) on {device} ({gpu}, "
+                         f"torch {torch.__version__}) [{time.perf_counter() - t0:.0f} s]")
+        write_json("model", device, rows, args.out)  # after every suite: a timeout keeps what ran
+
+
+if __name__ == "__main__":
+    main()

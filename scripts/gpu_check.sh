@@ -3,7 +3,8 @@
 # CUDA tests, a compute-sanitizer subset and the benchmarks, and leave at most 8 files in OUTDIR:
 #   build.log (build + pointfusion.info())  tests.log (CUDA tests + sanitizer)  bench.log
 #   <name>_cuda.json, one per benchmarks/bench_<name>.py (knn, projection, fkaconv, model, data)
-# Usage: scripts/gpu_check.sh OUTDIR   (env: PYTHON, TORCH_CUDA_ARCH_LIST (default 9.0), QUICK=1, BENCH_TIMEOUT=s)
+# Usage: scripts/gpu_check.sh OUTDIR   (env: PYTHON, TORCH_CUDA_ARCH_LIST (default 9.0), QUICK=1, BENCHES="knn ...",
+#        TEST_TIMEOUT=s, BENCH_TIMEOUT=s, SANITIZER_TIMEOUT=s). Order: build, tests, benchmarks, sanitizer.
 set -uo pipefail
 OUT=${1:?usage: scripts/gpu_check.sh OUTDIR}
 mkdir -p "$OUT"
@@ -27,14 +28,21 @@ grep -A3 '"backends"' "$OUT/build.log"
 
 step "CUDA tests"
 export CUBLAS_WORKSPACE_CONFIG=${CUBLAS_WORKSPACE_CONFIG:-:4096:8}  # deterministic-algorithm tests (fkaconv GEMM)
-"$PY" -m pytest -q -m cuda tests -p no:cacheprovider --durations=15 > "$OUT/tests.log" 2>&1 || status=1
+timeout "${TEST_TIMEOUT:-900}" "$PY" -m pytest -q -m cuda tests -p no:cacheprovider --durations=15 > "$OUT/tests.log" 2>&1 || status=1
 tail -5 "$OUT/tests.log"
 
+step "benchmarks"
+for name in ${BENCHES:-knn projection fkaconv model data}; do
+  b=benchmarks/bench_$name.py
+  echo "---- $b" >> "$OUT/bench.log"
+  timeout "${BENCH_TIMEOUT:-110}" "$PY" "$b" --device cuda --out "$OUT" ${QUICK:+--quick} >> "$OUT/bench.log" 2>&1 || { status=1; echo "$b FAILED or timed out"; }
+done
+grep -v "^USDT" "$OUT/bench.log" | tail -60
 step "compute-sanitizer"
 if command -v compute-sanitizer > /dev/null; then
   for tool in memcheck racecheck; do
     echo "---- $tool" >> "$OUT/tests.log"
-    PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout 150 compute-sanitizer --tool "$tool" --error-exitcode 3 \
+    PYTORCH_NO_CUDA_MEMORY_CACHING=1 timeout "${SANITIZER_TIMEOUT:-150}" compute-sanitizer --tool "$tool" --error-exitcode 3 \
       "$PY" scripts/sanitize_cases.py >> "$OUT/tests.log" 2>&1 || { status=1; echo "$tool: FAILED"; }
     tail -2 "$OUT/tests.log"
   done
@@ -42,12 +50,5 @@ else
   echo "compute-sanitizer not found: sanitizer subset not run" | tee -a "$OUT/tests.log"
 fi
 
-step "benchmarks"
-for name in knn projection fkaconv model data; do
-  b=benchmarks/bench_$name.py
-  echo "---- $b" >> "$OUT/bench.log"
-  timeout "${BENCH_TIMEOUT:-110}" "$PY" "$b" --device cuda --out "$OUT" ${QUICK:+--quick} >> "$OUT/bench.log" 2>&1 || { status=1; echo "$b FAILED or timed out"; }
-done
-grep -v "^USDT" "$OUT/bench.log" | tail -60
 step "done, status $status"
 exit $status

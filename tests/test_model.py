@@ -156,3 +156,29 @@ def test_compile_fullgraph():
     eager = model(rgb, pts, K)["depth"]
     compiled = torch.compile(model, fullgraph=True, backend="aot_eager")
     torch.testing.assert_close(compiled(rgb, pts, K)["depth"], eager, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("N", [0, 40])
+def test_cuda_matches_cpu_forward_and_backward(N):
+    """The whole model on CUDA (our CUDA kernels + cuDNN) against the CPU: outputs and every parameter gradient."""
+    torch.manual_seed(0)
+    cpu = small().train()
+    gpu = small().train().cuda()
+    gpu.load_state_dict(cpu.state_dict())
+    H, W = 48, 64
+    K = camera(2, H, W)
+    rgb, pts = torch.rand(2, 3, H, W), points_in_view(2, N, K, H, W)
+    pts[1, N // 2:] = float("nan") if N else pts[1, N // 2:]  # ragged: half the second sample's points invalid
+    torch.backends.cudnn.allow_tf32 = False
+    torch.backends.cuda.matmul.allow_tf32 = False
+    outs = []
+    for model, dev in ((cpu, "cpu"), (gpu, "cuda")):
+        out = model(rgb.to(dev), pts.to(dev), K.to(dev))
+        loss = sum(d.log().mean() for d in out["multiscale"]) + out["confidence"].mean()
+        loss.backward()
+        outs.append((out["depth"].detach().cpu(), {n: p.grad.cpu() for n, p in model.named_parameters()}))
+    torch.testing.assert_close(outs[1][0], outs[0][0], rtol=1e-3, atol=1e-4)
+    for name, g in outs[0][1].items():
+        torch.testing.assert_close(outs[1][1][name], g, rtol=1e-2, atol=1e-4, msg=lambda m: f"{name}: {m}")

@@ -283,3 +283,28 @@ def test_real_training_runs_on_the_reference_ops(tmp_path):
             assert tr.fit()["step"] == 1
     finally:
         pointfusion.set_use_reference(False)
+
+
+@REAL
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_real_training_on_cuda_learns_and_resumes_on_cpu(tmp_path):
+    """The real model and data on the GPU (scenes rendered there, bf16 autocast): the loss falls over a fixed batch
+    stream, and the checkpoint it writes resumes on the CPU."""
+    over = [o for o in TINY if not o.startswith(("device=", "epoch_samples="))]
+    cfg = apply_overrides(TrainConfig(), [f"output_dir={tmp_path}", "device=cuda", "data.render_device=train",
+                                          "data.train_scenes=4", "epoch_samples=8", "epochs=30", "validate=false",
+                                          "optim.lr=1e-3", "data.augment=false"] + over)
+    with Trainer(cfg) as tr:
+        summary = tr.fit()
+        assert tr.amp and tr.device.type == "cuda"
+    with open(tmp_path / "train_log.csv") as f:
+        losses = [float(r["loss"]) for r in csv.DictReader(f)]
+    assert len(losses) == 120
+    first, last = sum(losses[:12]) / 12, sum(losses[-12:]) / 12
+    assert last < 0.8 * first, (first, last)
+    cpu = apply_overrides(config_from_dict(json.loads((Path(summary["checkpoint"]) / "config.json").read_text())),
+                          ["device=cpu", "epochs=31"])
+    with Trainer(cpu, resume=summary["checkpoint"]) as tr:
+        assert tr.step == 120
+        assert tr.fit()["step"] == 124
