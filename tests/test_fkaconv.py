@@ -565,9 +565,11 @@ def test_fkaconv_cuda_deterministic(monkeypatch):
     x = torch.randn(4, 32, 700, device="cuda", requires_grad=True)
     pos = torch.rand(4, 3, 700, device="cuda", requires_grad=True)
     runs = []
+    state = copy.deepcopy(conv.state_dict())  # a training forward updates the running radius: start both runs equal
     torch.use_deterministic_algorithms(True)
     try:
         for _ in range(2):
+            conv.load_state_dict(state)
             out = conv(x, pos)
             runs.append([out] + list(torch.autograd.grad(out.square().sum(), [x, pos] + trainable(conv))))
     finally:

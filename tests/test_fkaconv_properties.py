@@ -82,7 +82,9 @@ def test_fkaconv_property_cuda_matches_cpu(B, N, M, K, Cin, use_lengths, trainin
         grads = torch.autograd.grad(out.square().sum(), leaves + [p for p in module.parameters() if p.requires_grad])
         results.append([t.cpu() for t in [out, r, *grads]])
     for a, b in zip(*results):
-        assert_close(b, a, rtol=1e-9, atol=1e-10)
+        # atol 1e-9 as the CPU property test: position gradients that cancel to ~0 (N = 1: every neighbour is the
+        # same point) differ by ~1e-10 between summation orders
+        assert_close(b, a, rtol=1e-9, atol=1e-9)
 
 
 # ---- sample_support -------------------------------------------------------------------------------------------

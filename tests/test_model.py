@@ -178,7 +178,14 @@ def test_cuda_matches_cpu_forward_and_backward(N):
         out = model(rgb.to(dev), pts.to(dev), K.to(dev))
         loss = sum(d.log().mean() for d in out["multiscale"]) + out["confidence"].mean()
         loss.backward()
-        outs.append((out["depth"].detach().cpu(), {n: p.grad.cpu() for n, p in model.named_parameters()}))
+        outs.append((out["depth"].detach().cpu(),
+                     {n: None if p.grad is None else p.grad.cpu() for n, p in model.named_parameters()}))
     torch.testing.assert_close(outs[1][0], outs[0][0], rtol=1e-3, atol=1e-4)
+    # Gradients through five BatchNorm'd Fusion-Nets: elementwise they differ where terms cancel (cuDNN and the CPU
+    # sum in different orders), so compare each parameter's whole gradient by its relative L2 error.
     for name, g in outs[0][1].items():
-        torch.testing.assert_close(outs[1][1][name], g, rtol=1e-2, atol=1e-4, msg=lambda m: f"{name}: {m}")
+        g_cuda = outs[1][1][name]
+        assert (g is None) == (g_cuda is None), name  # N = 0: the point branches take no part on either device
+        if g is not None:
+            err = (g_cuda - g).norm() / g.norm().clamp_min(1e-12)
+            assert err < 1e-3, f"{name}: relative L2 error {err:.2e}"
