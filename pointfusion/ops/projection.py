@@ -143,9 +143,10 @@ def scale_intrinsics(intrinsics: Tensor, src_size: Sequence[int], dst_size: Sequ
     else:
         sx, sy = 1.0 / _stride(op, W, W2), 1.0 / _stride(op, H, H2)
         ox = oy = 0.0
-    A = torch.tensor([[sx, 0.0, ox], [0.0, sy, oy], [0.0, 0.0, 1.0]], dtype=intrinsics.dtype,
-                     device=intrinsics.device)
-    return A @ intrinsics
+    # K' = A @ K written out row by row: elementwise ops keep the dtype under autocast (a matmul would turn
+    # float32 intrinsics into bf16 on CUDA, and the projection needs them exact)
+    rows = intrinsics.unbind(-2)
+    return torch.stack([sx * rows[0] + ox * rows[2], sy * rows[1] + oy * rows[2], rows[2]], -2)
 
 
 def _stride(op: str, src: int, dst: int) -> int:
