@@ -8,6 +8,12 @@ import torch
 
 
 
+def value_ranges(*tensors: torch.Tensor) -> list:
+    """[(min, max), ...] of non-empty integer tensors as Python ints, read back with one device sync for all of
+    them (each int(t.min()) would wait for the device separately)."""
+    return torch.stack([torch.stack([t.min(), t.max()]) for t in tensors]).tolist()
+
+
 def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], size: int, size_name: str) -> None:
     """Value check of a lengths tensor on an accelerator (the C++ CPU kernels check CPU tensors themselves).
 
@@ -15,7 +21,7 @@ def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], si
     """
     if lengths is None or lengths.device.type == "cpu" or lengths.numel() == 0:
         return
-    lo, hi = int(lengths.min()), int(lengths.max())
+    (lo, hi), = value_ranges(lengths)
     if lo < 0 or hi > size:
         raise ValueError(f"pointfusion::{op}: {name} must lie in [0, {size_name}] = [0, {size}], "
                          f"got values in [{lo}, {hi}]")
@@ -34,7 +40,7 @@ def check_pix_values(op: str, pix: torch.Tensor, size: int) -> None:
     CPU tensors themselves). Synchronises with the device: callers skip it when validation is off."""
     if pix.device.type == "cpu" or pix.numel() == 0:
         return
-    lo, hi = int(pix.min()), int(pix.max())
+    (lo, hi), = value_ranges(pix)
     if lo < -1 or hi >= size:
         raise ValueError(f"pointfusion::{op}: pix must lie in [-1, H*W) = [-1, {size}), got values in [{lo}, {hi}]")
 

@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from .. import _config, reference
-from ._common import register_autocast_fp32
+from ._common import register_autocast_fp32, value_ranges
 
 __all__ = ["fkaconv"]
 
@@ -121,16 +121,16 @@ def _check_values(idx: Tensor, N: int, lengths, support_lengths, M: int) -> None
         return
     if idx.device.type != "cpu" and not _config.validation_enabled():
         return
-    for name, lengths_, size, size_name in (("lengths", lengths, N, "N"), ("support_lengths", support_lengths, M,
-                                                                            "M")):
-        if lengths_ is not None and lengths_.numel():
-            lo, hi = int(lengths_.min()), int(lengths_.max())
-            if lo < 0 or hi > size:
-                _fail(f"{name} must lie in [0, {size_name}] = [0, {size}], got values in [{lo}, {hi}]", ValueError)
+    checks = [(name, t, 0, size, f"[0, {size_name}] = [0, {size}]") for name, t, size, size_name in
+              (("lengths", lengths, N, "N"), ("support_lengths", support_lengths, M, "M"))
+              if t is not None and t.numel()]
     if idx.numel():
-        lo, hi = int(idx.min()), int(idx.max())
-        if lo < -1 or hi >= N:
-            _fail(f"idx must lie in [-1, N) = [-1, {N}), got values in [{lo}, {hi}]", ValueError)
+        checks.append(("idx", idx, -1, N - 1, f"[-1, N) = [-1, {N})"))
+    if not checks:
+        return
+    for (name, _, low, high, interval), (lo, hi) in zip(checks, value_ranges(*(c[1] for c in checks))):
+        if lo < low or hi > high:  # the first bad argument, in argument order
+            _fail(f"{name} must lie in {interval}, got values in [{lo}, {hi}]", ValueError)
 
 
 def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[str, Optional[Tensor]], *,
