@@ -109,8 +109,8 @@ def main() -> int:
     print(f"\ndemo: at 200 points the model's RMSE is {at['pointfusion']:.3f} m, {abs(diff):.0%} {verdict} than the "
           f"best baseline ({best_base}, {at[best_base]:.3f} m).")
     if diff >= 0:
-        print("demo: a model trained for minutes on a CPU is far from converged; the shipped checkpoint "
-              "(issue 7) is trained much longer on a GPU.")
+        print("demo: the model is far from converged (minutes of training; the shipped checkpoints too, see "
+              "docs/model_card.md), so interpolation still wins; train longer on a GPU for a useful model.")
     print(f"demo: outputs in {out}: TUM_color_depth.png (uint16 mm), TUM_color_depth.npy, TUM_color_depth_color.png, "
           f"TUM_color_confidence.png, TUM_color.ply, eval/{paths['json'].name}, eval/{paths['markdown'].name}"
           + (f", eval/{paths['plot'].name}" if paths["plot"] else ""))

@@ -87,3 +87,22 @@ def test_predict_on_a_real_frame(tiny_checkpoint):
 def test_predict_input_errors(tiny_checkpoint, args, match):
     with pytest.raises(ValueError, match=match):
         pointfusion.predict(*args, checkpoint=tiny_checkpoint, device="cpu")
+
+
+@pytest.mark.parametrize("name,params", [("pointfusion", 8_853_667), ("pointfusion-small", 570_235)])
+def test_shipped_checkpoints_load_verified_and_predict(name, params):
+    """The checkpoints in pointfusion/weights/ (docs/model_card.md): SHA-256 checked on load, the recorded
+    architecture, float32 after loading, and a finite positive prediction through predict()."""
+    from pointfusion import inference
+
+    if not (inference.WEIGHTS_DIR / name / "model.index.json").is_file():
+        pytest.skip(f"{name} is not shipped in this copy")
+    model = pointfusion.load_model(name, device="cpu")
+    assert sum(p.numel() for p in model.parameters()) == params
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    K = np.array([[40.0, 0, 23.5], [0, 40.0, 15.5], [0, 0, 1]])
+    pts = np.array([[0.0, 0.0, 2.0], [0.5, 0.2, 3.0], [-0.4, -0.3, 2.5]])
+    pred = pointfusion.predict(np.full((32, 48, 3), 128, np.uint8), pts, K, checkpoint=name, device="cpu")
+    assert pred.depth.shape == (32, 48) and np.isfinite(pred.depth).all() and (pred.depth > 0).all()
+    if name == "pointfusion":
+        assert inference.default_checkpoint() == inference.WEIGHTS_DIR / name  # checkpoint=None means this one

@@ -1,0 +1,39 @@
+"""The README's quality summary: RMSE in metres of the model / of linear interpolation of the same points (and the
+model's difference in %) per evaluation set, from the ``pointfusion eval`` results copied to
+benchmarks/results/quality_<set>.json.
+
+    python scripts/quality_summary.py [--counts 2,32,200,500]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--counts", default="2,32,200,500")
+    args = ap.parse_args()
+    counts = args.counts.split(",")
+    print("| set | frames | pattern | " + " | ".join(f"{c} points" for c in counts) + " |")
+    print("|---|---|---|" + "---|" * len(counts))
+    for path in sorted(RESULTS.glob("quality_*.json")):
+        r = json.loads(path.read_text())
+        scale = 1e-3 if r["units"] == "mm" else 1.0  # KITTI protocol reports mm: show metres everywhere
+        for pattern, by_method in r["metrics"].items():
+            cells = []
+            for c in counts:
+                model, lin = by_method.get("pointfusion", {}).get(c), by_method.get("linear", {}).get(c)
+                if not model or not lin or model["rmse"] is None or lin["rmse"] is None:
+                    cells.append("")
+                    continue
+                diff = 100 * (model["rmse"] / lin["rmse"] - 1)
+                cells.append(f"{model['rmse'] * scale:.2f} / {lin['rmse'] * scale:.2f} ({diff:+.0f}%)")
+            print(f"| {path.stem[8:]} | {r['frames']} | {pattern} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
