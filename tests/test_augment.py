@@ -122,7 +122,7 @@ def test_augmented_synthetic_frame_stays_consistent(frame):
     uv, z = project(out["points"], out["intrinsics"])  # row i is still point i
     pix = pixel_index(uv)
     ok = (pix[:, 0] >= 0) & (pix[:, 0] < 80) & (pix[:, 1] >= 0) & (pix[:, 1] < 60)
-    assert ok.float().mean() > 0.9
+    assert ok.float().mean() > 0.7  # the zoom that fills the rotated corners pushes up to ~20% of the area out
     d = out["depth"][0, pix[ok, 1], pix[ok, 0]]
     agree = (d - z[ok]).abs() <= 0.03 * z[ok]
     assert agree.float().mean() > 0.9  # all but points at depth edges (nearest resampling)
@@ -160,3 +160,24 @@ def test_batched_augmentation_is_per_sample_and_reproducible(frame):
         aug({"rgb": frame["rgb"], "intrinsics": torch.eye(3)})
     with pytest.raises(ValueError, match="flip_p"):
         Augmentation(flip_p=2.0)
+
+
+@pytest.mark.parametrize("angle", [-5.0, 2.0, 5.0])
+def test_rotation_zoom_leaves_no_empty_corner(angle):
+    """fill="zoom" (the training recipe): every output pixel reads inside the source image, so nothing is left
+    black and unsupervised; the focal lengths grow by the zoom, the principal point stays; fill="zeros" keeps K and
+    leaves black corners."""
+    H, W = 60, 80
+    K = torch.tensor([[70.0, 0, 41.0], [0, 68.0, 28.5], [0, 0, 1]])  # off-centre principal point, fx != fy
+    sample = {"rgb": torch.ones(3, H, W), "depth": torch.full((1, H, W), 2.0), "intrinsics": K}
+    zoomed = rotate(sample, angle, fill="zoom")
+    assert float(zoomed["rgb"].min()) > 0.999 and bool((zoomed["depth"] == 2.0).all())
+    s = float(zoomed["intrinsics"][0, 0] / K[0, 0])
+    assert 1.0 < s < 1.25
+    torch.testing.assert_close(zoomed["intrinsics"][:2, :2], K[:2, :2] * s)
+    torch.testing.assert_close(zoomed["intrinsics"][:, 2], K[:, 2])
+    plain = rotate(sample, angle)
+    torch.testing.assert_close(plain["intrinsics"], K)
+    assert float(plain["rgb"].min()) == 0.0 and bool((plain["depth"] == 0).any())
+    with pytest.raises(ValueError, match="fill must be 'zeros' or 'zoom'"):
+        rotate(sample, angle, fill="reflect")

@@ -8,9 +8,10 @@ the same image content afterwards:
   points ``x -> -x``; depth values are unchanged.
 - **Rotation** by ``a`` about the optical axis: the image is warped by the homography ``K R_z(a) K^-1`` (about the
   principal point, in normalised coordinates, so it is exact even when fx != fy) and points become ``R_z(a) p``.
-  A rotation about z keeps every z, so depth maps are warped with their values unchanged; ``K`` is unchanged.
-  Positive angles turn the content counter-clockwise as displayed. Corners that come from outside the image are
-  0 (black RGB, invalid depth); points that rotate out of the image are kept (they project outside it).
+  A rotation about z keeps every z, so depth maps are warped with their values unchanged. Positive angles turn
+  the content counter-clockwise as displayed. The training recipe zooms in just enough (focal lengths x s, ``K``
+  updated) that no pixel comes from outside the image; with ``fill="zeros"`` ``K`` is unchanged and those corners
+  are 0 (black RGB, invalid depth). Points that rotate out of the image are kept (they project outside it).
 - **Window drop**: a rectangle of the RGB image is set to a fill value; optionally the points projecting into it
   are removed (the depth maps are left alone: they are supervision).
 - **Colour jitter**: brightness, contrast, saturation (and optionally hue) factors on RGB only.
@@ -105,17 +106,41 @@ def _rz(angle: Tensor) -> Tensor:
     return torch.stack([torch.stack([c, s, z], -1), torch.stack([-s, c, z], -1), torch.stack([z, z, o], -1)], -2)
 
 
-def rotate(sample: Sample, angle: Union[float, Tensor]) -> Sample:
+def _zoom_to_fill(K: Tensor, R: Tensor, H: int, W: int, max_zoom: float = 2.0) -> Tensor:
+    """[B] smallest zoom s >= 1 (focal lengths x s about the principal point) for which every output pixel of the
+    rotation reads inside the source image. Source positions move towards the principal point c as 1 / s, so each
+    output corner q (source position at s = 1) needs s >= (q - c) / (bound - c) per axis."""
+    B = K.shape[0]
+    corners = torch.tensor([[0, 0, 1], [W - 1, 0, 1], [0, H - 1, 1], [W - 1, H - 1, 1]], dtype=K.dtype,
+                           device=K.device)
+    q = corners.expand(B, 4, 3) @ (K @ R.transpose(1, 2) @ torch.linalg.inv(K)).transpose(1, 2)
+    q = q[..., :2] / q[..., 2:]
+    c = K[:, None, :2, 2]                                              # [B, 1, 2]
+    d = q - c
+    hi = torch.tensor([W - 1, H - 1], dtype=K.dtype, device=K.device) - c
+    lo = -c
+    need = torch.where(d > 0, d / hi.clamp_min(1e-9), torch.where(d < 0, d / lo.clamp_max(-1e-9), 0.0))
+    return need.amax((1, 2)).clamp(1.0, max_zoom)
+
+
+def rotate(sample: Sample, angle: Union[float, Tensor], *, fill: str = "zeros") -> Sample:
     """Rotate the image about the principal point and the points about the optical axis by the same angle.
 
     Args:
         sample: see the module docstring.
         angle: degrees, a float or (for a batch) a tensor [B]; positive = counter-clockwise as displayed.
+        fill: ``"zeros"``: the corners that come from outside the image are 0 (black, invalid depth), K is
+            unchanged. ``"zoom"``: zoom in about the principal point just enough that no pixel comes from outside
+            (focal lengths x s, s = 1.11 at 5 degrees on a 4:3 image); the intrinsics change accordingly and the
+            points stay consistent with the image. Training uses "zoom", so no pixel is left without supervision
+            (a network never supervised at the corners predicts anything there).
 
     Returns:
-        New dict: ``rgb`` warped bilinearly and maps with nearest neighbour by ``K R_z K^-1`` (0 outside the
-        source image), ``points`` rotated by ``R_z``, ``intrinsics`` unchanged.
+        New dict: ``rgb`` warped bilinearly and maps with nearest neighbour by ``K' R_z K^-1`` (0 outside the
+        source image), ``points`` rotated by ``R_z``, ``intrinsics`` K' (K unless ``fill="zoom"``).
     """
+    if fill not in ("zeros", "zoom"):
+        raise ValueError(f"rotate: fill must be 'zeros' or 'zoom', got {fill!r}")
     batched, H, W = _geometry(sample, "rotate")
     rgb = sample["rgb"]
     B = rgb.shape[0] if batched else 1
@@ -123,8 +148,11 @@ def rotate(sample: Sample, angle: Union[float, Tensor]) -> Sample:
     a = torch.deg2rad(_per_sample(angle, B, dev, torch.float64))
     K = sample["intrinsics"].to(dev, torch.float64).reshape(B, 3, 3)
     R = _rz(a)
-    # sampling grid: output pixel x' reads the source at K R^T K^-1 x'
-    Hs = K @ R.transpose(1, 2) @ torch.linalg.inv(K)
+    # output camera K' = K diag(s, s, 1); output pixel x' reads the source at K R^T K'^-1 x'
+    zoom = _zoom_to_fill(K, R, H, W) if fill == "zoom" else torch.ones(B, dtype=K.dtype, device=dev)
+    Z = torch.diag_embed(torch.stack([zoom, zoom, torch.ones_like(zoom)], -1))
+    K_out = K @ Z
+    Hs = K @ R.transpose(1, 2) @ torch.linalg.inv(K_out)
     v, u = torch.meshgrid(torch.arange(H, device=dev, dtype=torch.float64),
                           torch.arange(W, device=dev, dtype=torch.float64), indexing="ij")
     pix = torch.stack([u, v, torch.ones_like(u)], -1).reshape(1, -1, 3)
@@ -152,6 +180,9 @@ def rotate(sample: Sample, angle: Union[float, Tensor]) -> Sample:
         p = sample["points"]
         Rp = R.to(p.dtype)
         out["points"] = p @ Rp.transpose(1, 2) if batched else p @ Rp[0].T
+    if fill == "zoom":
+        Ks = sample["intrinsics"]
+        out["intrinsics"] = K_out.to(Ks.dtype).reshape(Ks.shape)
     return out
 
 
@@ -259,6 +290,8 @@ class Augmentation:
     Args:
         flip_p: probability of a horizontal flip.
         max_rotation: rotation angle drawn uniformly in [-max_rotation, max_rotation] degrees.
+        rotation_fill: ``"zoom"`` (zoom in so that the rotated image has no empty corners; intrinsics updated)
+            or ``"zeros"`` (black, invalid corners); see :func:`rotate`.
         window_p: probability of a window drop.
         window_size: (min, max) side of the window as a fraction of the image side.
         drop_points: the window drop also removes the points that project into it.
@@ -272,7 +305,7 @@ class Augmentation:
 
     def __init__(self, *, flip_p: float = 0.5, max_rotation: float = 5.0, window_p: float = 0.5,
                  window_size: Tuple[float, float] = (0.1, 0.4), drop_points: bool = False, brightness: float = 0.4,
-                 contrast: float = 0.4, saturation: float = 0.4, hue: float = 0.0):
+                 contrast: float = 0.4, saturation: float = 0.4, hue: float = 0.0, rotation_fill: str = "zoom"):
         for name, v in (("flip_p", flip_p), ("window_p", window_p)):
             if not 0 <= v <= 1:
                 raise ValueError(f"Augmentation: {name} must be in [0, 1], got {v}")
@@ -281,7 +314,9 @@ class Augmentation:
         if min(brightness, contrast, saturation, hue, max_rotation) < 0:
             raise ValueError("Augmentation: jitter strengths and max_rotation must be >= 0")
         self.flip_p, self.max_rotation, self.window_p, self.window_size = flip_p, max_rotation, window_p, window_size
-        self.drop_points = drop_points
+        if rotation_fill not in ("zeros", "zoom"):
+            raise ValueError(f"Augmentation: rotation_fill must be 'zeros' or 'zoom', got {rotation_fill!r}")
+        self.drop_points, self.rotation_fill = drop_points, rotation_fill
         self.brightness, self.contrast, self.saturation, self.hue = brightness, contrast, saturation, hue
 
     def __call__(self, sample: Sample, generator: Optional[torch.Generator] = None) -> Sample:
@@ -295,7 +330,7 @@ class Augmentation:
 
         out = hflip(sample, rand(B) < self.flip_p)
         if self.max_rotation > 0:
-            out = rotate(out, (2 * rand(B) - 1) * self.max_rotation)
+            out = rotate(out, (2 * rand(B) - 1) * self.max_rotation, fill=self.rotation_fill)
         use = rand(B) < self.window_p
         if bool(use.any()):
             lo, hi = self.window_size
