@@ -235,7 +235,11 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
                 uvz = _uvz(pts, K)
                 for b in baselines:
                     t0 = time.perf_counter()
-                    dense = BASELINES[b](uvz, shape=(H, W)) if len(uvz) else None
+                    # IP-Basic's inversion offset must exceed every sample: its 100 m default (KITTI) is too
+                    # small for the deepest synthetic street scenes
+                    kw = ({"max_depth": max(100.0, 1.25 * float(uvz[:, 2].max()))}
+                          if b == "ipbasic" and len(uvz) else {})
+                    dense = BASELINES[b](uvz, shape=(H, W), **kw) if len(uvz) else None
                     seconds[b] += time.perf_counter() - t0
                     if dense is None:
                         n_na[pattern][b][n] += 1

@@ -311,3 +311,18 @@ def test_eval_kitti_lidar_holdout(tmp_path, capsys):
     assert code == 0, err
     r = json.loads((tmp_path / "o" / "results.json").read_text())
     assert r["units"] == "mm" and r["metrics"]["scan"]["nearest"]["500"]["rmse"] > 100
+
+
+def test_eval_ipbasic_handles_depths_beyond_100m():
+    """IP-Basic's default inversion offset (100 m, KITTI) would refuse deeper samples; the sweep raises it per
+    frame (synthetic streets reach ~110 m)."""
+    from pointfusion.evaluate import evaluate
+
+    H, W = 24, 32
+    K = torch.tensor([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]])
+    depth = torch.full((1, H, W), 150.0)
+    depth[:, :, W // 2:] = 120.0
+    frames = [{"rgb": torch.rand(3, H, W), "depth": depth, "intrinsics": K, "name": "far"}]
+    r = evaluate(None, frames, counts=(40,), patterns=("uniform",), baselines=["ipbasic"])
+    m = r["metrics"]["uniform"]["ipbasic"]["40"]
+    assert m["rmse"] is not None and m["rmse"] < 20
