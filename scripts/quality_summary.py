@@ -11,6 +11,11 @@ import json
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+NAMES = {"synthetic_uniform": "synthetic test split (mixed, ~25% outdoor)", "synthetic_indoor": "synthetic test, indoor",
+         "synthetic_outdoor": "synthetic test, outdoor", "tum": "TUM RGB-D (fr2 desk)",
+         "nyulike": "NYU-like posed sequence", "realsense": "RealSense", "kitti_val": "KITTI 000134 (val)",
+         "kitti_test": "KITTI 000002 (test)"}
+ORDER = list(NAMES)
 
 
 def main() -> None:
@@ -20,7 +25,9 @@ def main() -> None:
     counts = args.counts.split(",")
     print("| set | frames | pattern | " + " | ".join(f"{c} points" for c in counts) + " |")
     print("|---|---|---|" + "---|" * len(counts))
-    for path in sorted(RESULTS.glob("quality_*.json")):
+    paths = sorted(RESULTS.glob("quality_*.json"),
+                   key=lambda p: ORDER.index(p.stem[8:]) if p.stem[8:] in ORDER else len(ORDER))
+    for path in paths:
         r = json.loads(path.read_text())
         scale = 1e-3 if r["units"] == "mm" else 1.0  # KITTI protocol reports mm: show metres everywhere
         for pattern, by_method in r["metrics"].items():
@@ -32,7 +39,7 @@ def main() -> None:
                     continue
                 diff = 100 * (model["rmse"] / lin["rmse"] - 1)
                 cells.append(f"{model['rmse'] * scale:.2f} / {lin['rmse'] * scale:.2f} ({diff:+.0f}%)")
-            print(f"| {path.stem[8:]} | {r['frames']} | {pattern} | " + " | ".join(cells) + " |")
+            print(f"| {NAMES.get(path.stem[8:], path.stem[8:])} | {r['frames']} | {pattern} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
