@@ -11,7 +11,8 @@ import json
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
-NAMES = {"synthetic_uniform": "synthetic test split (mixed, ~25% outdoor)", "synthetic_indoor": "synthetic test, indoor",
+NAMES = {"synthetic_uniform": "synthetic test split (mixed, ~25% outdoor)", "synthetic_patterns": "synthetic test split (mixed)",
+         "synthetic_indoor": "synthetic test, indoor",
          "synthetic_outdoor": "synthetic test, outdoor", "tum": "TUM RGB-D (fr2 desk)",
          "nyulike": "NYU-like posed sequence", "realsense": "RealSense", "kitti_val": "KITTI 000134 (val)",
          "kitti_test": "KITTI 000002 (test)"}
