@@ -520,3 +520,24 @@ def test_projection_kitti_real_data(frame):
     assert (mask32 != (png > 0)).sum() <= 10
     _, mask_no_t = depth_map(scan.double(), R0 @ Tr)       # dropping P2's translation moves many points
     assert (mask_no_t != (png > 0)).sum() > 1000
+
+
+def test_accelerator_camera_checks_on_host_copies():
+    """The value checks run for CUDA inputs (on a host copy of the [B, 3, 3] matrices) give the CPU kernel's
+    messages; called directly here so they run without a GPU."""
+    from pointfusion.ops.projection import _check_camera_values
+
+    K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]).repeat(3, 1, 1)
+    _check_camera_values(K, torch.eye(4))
+    bad = K.clone()
+    bad[1, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"intrinsics must be finite, got a non-finite entry in matrix 1"):
+        _check_camera_values(bad, None)
+    sing = K.clone()
+    sing[2, 1] = sing[2, 0]
+    with pytest.raises(ValueError, match=r"project_points: intrinsics must be invertible, got a singular matrix 2"):
+        _check_camera_values(sing, None)
+    ext = torch.eye(4)
+    ext[0, 3] = float("inf")
+    with pytest.raises(ValueError, match="project_points: extrinsics must be finite"):
+        _check_camera_values(K, ext)

@@ -88,9 +88,12 @@ def project_points(points: Tensor, intrinsics: Tensor, image_size: Sequence[int]
 
 
 def _check_camera_values(intrinsics: Tensor, extrinsics: Optional[Tensor]) -> None:
-    """The value checks of csrc/projection.cpp (check_project_points_values_cpu) for accelerator tensors."""
+    """The value checks of csrc/projection.cpp (check_project_points_values_cpu) for accelerator tensors.
+
+    The [B, 3, 3] matrices are copied to the host once and checked there: on the device, the determinant alone
+    is a batched LU launch, and each ``bool(...)`` would be another sync."""
     if intrinsics.shape[-2:] == (3, 3) and intrinsics.is_floating_point():
-        K = intrinsics.detach().to(torch.float64).reshape(-1, 3, 3)
+        K = intrinsics.detach().to("cpu", torch.float64).reshape(-1, 3, 3)
         finite = torch.isfinite(K).flatten(1).all(1)
         if not bool(finite.all()):
             b = int((~finite).nonzero()[0, 0])
@@ -103,7 +106,8 @@ def _check_camera_values(intrinsics: Tensor, extrinsics: Optional[Tensor]) -> No
             b = int(singular.nonzero()[0, 0])
             raise ValueError(f"pointfusion::project_points: intrinsics must be invertible, got a singular matrix {b} "
                              f"(det = {float(det[b]):g})")
-    if extrinsics is not None and extrinsics.is_floating_point() and not bool(torch.isfinite(extrinsics).all()):
+    if extrinsics is not None and extrinsics.is_floating_point() and \
+            not bool(torch.isfinite(extrinsics.detach().cpu()).all()):
         raise ValueError("pointfusion::project_points: extrinsics must be finite")
 
 
