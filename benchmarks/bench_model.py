@@ -76,7 +76,8 @@ def suite_latency(model, device, quick):
                     def fwd():
                         with torch.no_grad(), amp_ctx(device, dtype):
                             return model(rgb, pts, K)["depth"]
-                    row = Row(f"B{B} {H}x{W} N{N} {dname(dtype)}", "eager", dict(B=B, H=H, W=W, N=N, dtype=dname(dtype)))
+                    row = Row(f"B{B} {H}x{W} N{N} {dname(dtype)}", "eager",
+                              dict(B=B, H=H, W=W, N=N, dtype=dname(dtype)))
                     rows.append(_run(row, fwd, device, 0.3, B))
     return rows
 

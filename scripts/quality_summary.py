@@ -11,7 +11,8 @@ import json
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
-NAMES = {"synthetic_uniform": "synthetic test split (mixed, ~25% outdoor)", "synthetic_patterns": "synthetic test split (mixed)",
+NAMES = {"synthetic_uniform": "synthetic test split (mixed, ~25% outdoor)",
+         "synthetic_patterns": "synthetic test split (mixed)",
          "synthetic_indoor": "synthetic test, indoor",
          "synthetic_outdoor": "synthetic test, outdoor", "tum": "TUM RGB-D (fr2 desk)",
          "nyulike": "NYU-like posed sequence", "realsense": "RealSense", "kitti_val": "KITTI 000134 (val)",
@@ -40,7 +41,8 @@ def main() -> None:
                     continue
                 diff = 100 * (model["rmse"] / lin["rmse"] - 1)
                 cells.append(f"{model['rmse'] * scale:.2f} / {lin['rmse'] * scale:.2f} ({diff:+.0f}%)")
-            print(f"| {NAMES.get(path.stem[8:], path.stem[8:])} | {r['frames']} | {pattern} | " + " | ".join(cells) + " |")
+            name = NAMES.get(path.stem[8:], path.stem[8:])
+            print(f"| {name} | {r['frames']} | {pattern} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -96,7 +96,8 @@ def fkaconv_cases():
                 leaves = [t.to(dev).requires_grad_() for t in (x, pos, support)]
                 out, _ = fkaconv(*leaves, idx.to(dev), reference.lcp_weights(module), lengths=lengths.to(dev),
                                  training=True)
-                grads = torch.autograd.grad(out.square().sum(), leaves + [p for p in module.parameters() if p.requires_grad][:1])
+                trainable = [p for p in module.parameters() if p.requires_grad][:1]
+                grads = torch.autograd.grad(out.square().sum(), leaves + trainable)
                 outs.append([t.detach().cpu() for t in (out, *grads)])
             tol = 1e-9 if dtype == torch.float64 else 1e-3
             ok = all(torch.allclose(a, b, rtol=tol, atol=tol) for a, b in zip(*outs))
