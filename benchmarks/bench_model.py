@@ -21,7 +21,7 @@ import time
 import torch
 import torch.nn.functional as F
 
-from common import Row, median_ms, peak_mem_mb, print_table, write_json
+from common import Row, measure, print_table, write_json
 
 from pointfusion.losses import multiscale_loss
 from pointfusion.models import PointFusion, PointFusionConfig
@@ -49,14 +49,10 @@ def dname(dtype):
 
 
 def _run(row, fn, device, min_time, batch):
-    try:
-        row.median_ms = median_ms(fn, device, min_run_time=min_time)
-        row.peak_mem_mb = peak_mem_mb(fn, device)
+    """measure() (median, peak memory, or the error in the note), plus images/s."""
+    measure(row, fn, device, min_run_time=min_time)
+    if row.median_ms:
         row.extra["images_per_s"] = batch / (row.median_ms * 1e-3)
-    except (RuntimeError, AssertionError) as err:
-        row.note = f"failed: {str(err).splitlines()[0][:90]}"
-        if device == "cuda":
-            torch.cuda.empty_cache()
     return row
 
 

@@ -147,14 +147,15 @@ def fits(device: str, bytes_needed: float, cpu_limit_gb: float = 4.0) -> bool:
     return bytes_needed < cpu_limit_gb * 2**30
 
 
-def measure(row: Row, fn: Callable[[], object], device: str, scratch_bytes: float = 0.0) -> Row:
+def measure(row: Row, fn: Callable[[], object], device: str, scratch_bytes: float = 0.0,
+            min_run_time: float = 0.3) -> Row:
     """Fills row.median_ms and row.peak_mem_mb by running fn, or says in row.note why it did not run (too much
     scratch memory for this device, or an error such as out-of-memory)."""
     if not fits(device, scratch_bytes):
         row.note = f"skipped: needs ~{scratch_bytes / 2**30:.1f} GiB of scratch"
         return row
     try:
-        row.median_ms = median_ms(fn, device)
+        row.median_ms = median_ms(fn, device, min_run_time=min_run_time)
         row.peak_mem_mb = peak_mem_mb(fn, device)
     except RuntimeError as err:  # e.g. out of memory: report it
         row.note = f"failed: {str(err).splitlines()[0][:80]}"
