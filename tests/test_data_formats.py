@@ -29,8 +29,8 @@ def test_kitti_png_round_trip_invalid_rounding_and_clipping(tmp_path):
     pd.write_kitti_depth(path, depth)
     raw = np.array(PIL.open(path))
     assert raw.dtype == np.uint16 and PIL.open(path).mode.startswith("I;16")
-    # 0, NaN and negative are invalid (0); values are rounded; 300 m is clipped to 65535
-    np.testing.assert_array_equal(raw, [[0, 256, 640, 65535], [0, 0, 0, 2561]])
+    # 0, NaN and negative are invalid (0); values are rounded; 300 m is clipped to 65534 (65535 = no measurement)
+    np.testing.assert_array_equal(raw, [[0, 256, 640, 65534], [0, 0, 0, 2561]])
     back = pd.read_kitti_depth(path)
     assert back.dtype == np.float32
     np.testing.assert_allclose(back, raw / 256.0)

@@ -12,7 +12,7 @@ import torch
 
 PathLike = Union[str, "os.PathLike[str]"]
 
-__all__ = ["DataFormatError", "atomic_write", "require", "as_numpy", "PathLike"]
+__all__ = ["DataFormatError", "atomic_write", "require", "as_numpy", "PathLike", "check_real_dtype"]
 
 
 class DataFormatError(ValueError):
@@ -57,6 +57,8 @@ def atomic_write(path: PathLike, mode: str = "wb") -> Iterator:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        # mkstemp creates the file 0600; give it the mode a plain open() would (0666 less the umask, usually 0644)
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
@@ -68,6 +70,12 @@ def atomic_write(path: PathLike, mode: str = "wb") -> Iterator:
         raise
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)  # the only portable way to read it is to set it; restored at once
+    os.umask(mask)
+    return mask
+
+
 def as_numpy(x, name: str, func: str) -> np.ndarray:
     """A numpy view/copy of a tensor or array-like (CPU, detached), for the writers."""
     if isinstance(x, torch.Tensor):
@@ -76,3 +84,11 @@ def as_numpy(x, name: str, func: str) -> np.ndarray:
         return np.asarray(x)
     except Exception as e:  # noqa: BLE001 - re-raised with the argument's name
         raise TypeError(f"{func}: {name} must be an array or tensor, got {type(x).__name__}") from e
+
+
+def check_real_dtype(a: np.ndarray, path: PathLike, what: str) -> None:
+    """DataFormatError unless ``a`` holds real numbers (bool, integer or float): a complex array would silently
+    lose its imaginary part in ``astype(float32)``, and object/string arrays are not numbers at all."""
+    if a.dtype.kind not in "biuf":
+        raise DataFormatError(path, f"{what} must hold real numbers, got dtype {a.dtype}"
+                                    + (" (complex: which part is the depth?)" if a.dtype.kind == "c" else ""))

@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
-           "scale_intrinsics", "make_intrinsics"]
+           "scale_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera"]
 
 ArrayOrTensor = Union[np.ndarray, Tensor]
 
@@ -176,3 +176,47 @@ def scale_intrinsics(K: ArrayOrTensor, sx: float, sy: float = None) -> ArrayOrTe
     K2[..., 0, 2] = (K2[..., 0, 2] + 0.5) * sx - 0.5
     K2[..., 1, 2] = (K2[..., 1, 2] + 0.5) * sy - 0.5
     return K2
+
+
+def depth_grid_intrinsics(K: ArrayOrTensor, image_hw: Tuple[int, int], depth_hw: Tuple[int, int]) -> ArrayOrTensor:
+    """Intrinsics of a depth map that covers the same field of view as the image at another resolution (ARKit:
+    256x192 LiDAR depth beside a 1920x1440 image; RealSense, ScanNet similarly): ``K`` scaled by
+    (W_depth / W_image, H_depth / H_image) with :func:`scale_intrinsics`."""
+    (H, W), (h, w) = image_hw, depth_hw
+    return scale_intrinsics(K, w / W, h / H)
+
+
+def resample_to_camera(img: Tensor, K_src: ArrayOrTensor, K_dst: ArrayOrTensor, size: Tuple[int, int]) -> Tensor:
+    """An image as a camera with the same centre and orientation but intrinsics ``K_dst`` and ``size`` (H, W)
+    would see it: each output pixel samples ``img`` at ``K_src K_dst^-1 [u, v, 1]`` (bilinear, zeros outside;
+    area-averaged first when shrinking, so no aliasing). Used to bring a colour image onto its depth map's grid.
+
+    Args:
+        img: [C, H, W] float.
+        K_src: [3, 3] of ``img``. K_dst: [3, 3] of the output grid.
+        size: output (H, W).
+
+    Returns:
+        [C, size[0], size[1]] float.
+    """
+    import torch.nn.functional as F
+
+    Ks = torch.as_tensor(np.asarray(K_src, np.float64)) if not isinstance(K_src, Tensor) else K_src.double()
+    Kd = torch.as_tensor(np.asarray(K_dst, np.float64)) if not isinstance(K_dst, Tensor) else K_dst.double()
+    h, w = int(size[0]), int(size[1])
+    C, H, W = img.shape
+    x = img.float()
+    shrink = min(Ks[0, 0] / Kd[0, 0], Ks[1, 1] / Kd[1, 1]).item()  # source pixels per output pixel
+    if shrink >= 1.5:
+        f = int(shrink)
+        H2, W2 = max(1, H // f), max(1, W // f)
+        x = F.interpolate(x[None], size=(H2, W2), mode="area")[0]
+        Ks = scale_intrinsics(Ks, W2 / W, H2 / H)
+        H, W = H2, W2
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64),
+                          indexing="ij")
+    rays = torch.stack([u, v, torch.ones_like(u)], -1) @ torch.linalg.inv(Kd).T
+    src = rays @ Ks.T
+    us, vs = src[..., 0] / src[..., 2], src[..., 1] / src[..., 2]
+    grid = torch.stack([(us + 0.5) / W * 2 - 1, (vs + 0.5) / H * 2 - 1], -1).float()
+    return F.grid_sample(x[None], grid[None], mode="bilinear", padding_mode="zeros", align_corners=False)[0]

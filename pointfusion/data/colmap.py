@@ -272,7 +272,11 @@ def _read_points3D_bin(path: Path) -> ColmapPoints3D:
 def _text_lines(path: Path) -> Tuple[List[Tuple[int, str]], Optional[int]]:
     """Non-comment lines with their numbers, and the count announced by a '# Number of ...: N' comment."""
     lines, announced = [], None
-    for no, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DataFormatError(path, f"not a text file ({e}); COLMAP's binary models are named *.bin") from e
+    for no, line in enumerate(text.splitlines(), 1):
         if line.startswith("#"):
             m = re.match(r"#\s*Number of \w+:\s*(\d+)", line)
             if m:
@@ -364,6 +368,17 @@ def _read_points3D_txt(path: Path) -> ColmapPoints3D:
 _FILES = ("cameras", "images", "points3D")
 
 
+def _guarded(reader, path: Path):
+    """``reader(path)``, with the numeric errors a corrupt file can still cause (an id beyond int64, a value numpy
+    cannot hold) reported as :class:`DataFormatError` naming the file."""
+    try:
+        return reader(path)
+    except DataFormatError:
+        raise
+    except (OverflowError, ValueError, struct.error, IndexError) as e:
+        raise DataFormatError(path, f"corrupt file ({type(e).__name__}: {e})") from e
+
+
 def read_colmap_model(path: PathLike, *, validate: bool = True) -> ColmapModel:
     """Read a COLMAP sparse model folder (``cameras``, ``images``, ``points3D`` as ``.bin`` or ``.txt``).
 
@@ -388,7 +403,7 @@ def read_colmap_model(path: PathLike, *, validate: bool = True) -> ColmapModel:
                          (".txt", (_read_cameras_txt, _read_images_txt, _read_points3D_txt))):
         files = [root / (f + ext) for f in _FILES]
         if all(f.is_file() for f in files):
-            cams, ims, pts = (rd(f) for rd, f in zip(readers, files))
+            cams, ims, pts = (_guarded(rd, f) for rd, f in zip(readers, files))
             model = ColmapModel(cams, ims, pts)
             if validate:
                 _validate(model, files)

@@ -14,19 +14,19 @@ import io
 import json
 import re
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ._common import DataFormatError, PathLike, as_numpy, atomic_write, require
-from .camera import crop_intrinsics, scale_intrinsics
+from ._common import DataFormatError, PathLike, as_numpy, atomic_write, check_real_dtype, require
+from .camera import crop_intrinsics, depth_grid_intrinsics, resample_to_camera, scale_intrinsics
 
 __all__ = [
     "KITTI_DEPTH_SCALE", "read_depth", "write_depth_png", "read_kitti_depth", "write_kitti_depth", "read_rgb",
     "write_rgb", "read_nyu_h5", "write_nyu_h5", "read_intrinsics", "RGBDFolder", "NYUv2H5", "NYU_INTRINSICS",
-    "IMAGE_EXTENSIONS",
+    "IMAGE_EXTENSIONS", "DEPTH_CONVENTIONS", "depth_convention", "rgbd_sample",
 ]
 
 KITTI_DEPTH_SCALE = 256.0
@@ -53,43 +53,91 @@ def _open_image(path: PathLike, func: str):
     return im
 
 
-def read_depth(path: PathLike, scale: float) -> np.ndarray:
-    """Read a depth map stored as integers (16-bit PNG/PGM) or floats (``.npy``).
+DEPTH_CONVENTIONS: Dict[str, Dict[str, object]] = {
+    # name: stored units per metre, stored values meaning "no measurement" besides 0, default --max-depth (m)
+    "kinect": {"scale": 1000.0, "invalid": (65535,), "max_depth": None,
+               "note": "Kinect v1/v2 (OpenNI, libfreenect2, Azure Kinect SDK), 16-bit mm"},
+    "7scenes": {"scale": 1000.0, "invalid": (65535,), "max_depth": None,
+                "note": "Microsoft 7-Scenes: Kinect v1 mm, 65535 = no measurement; depth not registered to colour"},
+    "tum": {"scale": 5000.0, "invalid": (65535,), "max_depth": None,
+            "note": "TUM RGB-D (Kinect v1): value / 5000 m, registered to colour; readings to ~10.5 m occur"},
+    "scannet": {"scale": 1000.0, "invalid": (65535,), "max_depth": None,
+                "note": "ScanNet (Structure sensor): 640x480 mm beside 1296x968 colour"},
+    "realsense": {"scale": 1000.0, "invalid": (65535,), "max_depth": None,
+                  "note": "Intel RealSense D4xx at its default depth unit 0.001 m"},
+    "arkit": {"scale": 1000.0, "invalid": (65535,), "max_depth": 5.0,
+              "note": "iPhone/iPad LiDAR (ARKit sceneDepth) exported as 16-bit mm, 256x192 beside the image"},
+    "kitti": {"scale": 256.0, "invalid": (65535,), "max_depth": None,
+              "note": "KITTI depth completion: value / 256 m (velodyne_raw, groundtruth)"},
+}
+"""Per-sensor defaults of :func:`read_depth` (``--sensor NAME`` on the command line). 0 is always invalid; a
+stored 65535 (the largest 16-bit value: Kinect's and 7-Scenes' "no measurement" code, a saturated reading
+elsewhere) is invalid unless ``invalid=()``; depths beyond ``max_depth`` are invalid (None: no limit)."""
+
+
+def depth_convention(name: str) -> Dict[str, object]:
+    """The :data:`DEPTH_CONVENTIONS` entry of a sensor name (case-insensitive; ``7-scenes`` = ``7scenes``)."""
+    key = name.lower().replace("-", "").replace("_", "")
+    if key not in DEPTH_CONVENTIONS:
+        raise ValueError(f"unknown sensor {name!r}; known: {', '.join(DEPTH_CONVENTIONS)}")
+    return DEPTH_CONVENTIONS[key]
+
+
+def read_depth(path: PathLike, scale: float, *, max_depth: Optional[float] = None,
+               invalid: Sequence[int] = (65535,)) -> np.ndarray:
+    """Read a depth map stored as integers (16-bit PNG/PGM/TIFF) or floats (``.npy``, 32-bit float TIFF).
+
+    Invalid pixels (returned as 0): a stored 0, a stored value listed in ``invalid`` (integer files only; by
+    default 65535, Kinect's and 7-Scenes' "no measurement" code), a non-finite or negative value, and a depth
+    beyond ``max_depth`` metres. Per-sensor values: :data:`DEPTH_CONVENTIONS`.
 
     Args:
-        path: ``.png`` / ``.pgm`` (16-bit; PGM is big-endian, pillow handles it) or ``.npy`` (metres if
+        path: ``.png`` / ``.pgm`` (16-bit; PGM is big-endian, pillow handles it), ``.tif`` or ``.npy`` (metres if
             ``scale`` is 1).
-        scale: stored units per metre: 256 for KITTI, 1000 for millimetres (RealSense, Redwood), 5000 for TUM.
+        scale: stored units per metre: 256 for KITTI, 1000 for millimetres (RealSense, Kinect, ScanNet), 5000
+            for TUM.
+        max_depth: metres; deeper pixels become 0 (None: no limit).
+        invalid: stored integer values that mean "no measurement" besides 0 (``()`` for none).
 
     Returns:
-        float32 [H, W] depth in metres; 0 where the stored value is 0 (invalid) or non-finite.
+        float32 [H, W] depth in metres, 0 = invalid.
 
     Raises:
-        DataFormatError: unreadable file, a colour image, or an 8-bit image (a depth map saved with 8 bits has
-            lost its range - the classic ``cv2.imwrite`` mistake).
+        DataFormatError: unreadable file, a colour image, an 8-bit image (a depth map saved with 8 bits has
+            lost its range - the classic ``cv2.imwrite`` mistake), an array that is not [H, W] real numbers.
     """
-    if not (scale > 0):
+    if not (scale > 0) or not np.isfinite(scale):
         raise ValueError(f"read_depth: scale must be > 0 (stored units per metre), got {scale}")
+    if max_depth is not None and not (max_depth > 0):
+        raise ValueError(f"read_depth: max_depth must be > 0 metres (or None), got {max_depth}")
     path = Path(path)
     if path.suffix.lower() == ".npy":
         try:
             raw = np.load(path, allow_pickle=False)
         except Exception as e:  # noqa: BLE001
-            raise DataFormatError(path, f"not a readable .npy file ({e})") from e
+            raise DataFormatError(path, f"not a readable .npy file ({type(e).__name__}: {e})") from e
+        check_real_dtype(raw, path, "a depth array")
         if raw.ndim == 3 and 1 in (raw.shape[0], raw.shape[-1]):
             raw = raw.squeeze(0 if raw.shape[0] == 1 else -1)
-        if raw.ndim != 2:
-            raise DataFormatError(path, f"depth array must be [H, W], got shape {raw.shape}")
+        if raw.ndim != 2 or 0 in raw.shape:
+            raise DataFormatError(path, f"depth array must be [H, W] (H, W >= 1), got shape {raw.shape}")
     else:
         im = _open_image(path, "read_depth")
-        if im.mode in ("L", "P", "1"):
+        if im.mode in ("L", "P", "1", "LA", "PA"):
             raise DataFormatError(path, f"8-bit image (mode {im.mode}); depth images must be 16-bit "
                                         "(was it written with cv2.imwrite from a non-uint16 array?)")
         if im.mode not in ("I;16", "I;16B", "I;16L", "I", "F"):
             raise DataFormatError(path, f"a depth image must have one 16-bit channel, got mode {im.mode}")
         raw = np.array(im)
-    d = raw.astype(np.float32) / np.float32(scale)
-    d[~np.isfinite(d) | (d < 0)] = 0.0
+    bad = ~np.isfinite(raw) if raw.dtype.kind == "f" else np.zeros(raw.shape, bool)
+    if raw.dtype.kind in "iu" and len(invalid):
+        bad |= np.isin(raw, np.asarray(list(invalid), dtype=np.int64))
+    with np.errstate(invalid="ignore", over="ignore"):
+        d = raw.astype(np.float32) / np.float32(scale)
+    bad |= ~np.isfinite(d) | (d < 0)
+    if max_depth is not None:
+        bad |= d > max_depth
+    d[bad] = 0.0
     return d
 
 
@@ -99,8 +147,9 @@ def write_depth_png(path: PathLike, depth, scale: float) -> None:
     Args:
         path: output ``.png``.
         depth: [H, W] or [1, H, W] float metres (array or tensor). Values <= 0 or non-finite are written as 0
-            (invalid); values are rounded and clipped to [0, 65535], so the largest representable depth is
-            ``65535 / scale`` (256 m for KITTI's scale, 65.5 m for mm).
+            (invalid); values are rounded and clipped to [0, 65534], so the largest representable depth is
+            ``65534 / scale`` (255.99 m for KITTI's scale, 65.5 m for mm); 65535 is left to mean "no
+            measurement", as Kinect and 7-Scenes use it (see :func:`read_depth`).
         scale: stored units per metre (256 KITTI, 1000 mm, 5000 TUM).
     """
     if not (scale > 0):
@@ -112,7 +161,7 @@ def write_depth_png(path: PathLike, depth, scale: float) -> None:
     if d.ndim != 2:
         raise ValueError(f"write_depth_png: depth must be [H, W] or [1, H, W], got shape {d.shape}")
     d = np.where(np.isfinite(d) & (d > 0), d, 0.0)
-    q = np.clip(np.rint(d * scale), 0, 65535).astype(np.uint16)
+    q = np.clip(np.rint(d * scale), 0, 65534).astype(np.uint16)
     with atomic_write(path) as f:
         Image.fromarray(q).save(f, format="PNG")
 
@@ -230,7 +279,10 @@ _ALIASES = {"fx": ("fx", "focal_x", "fl_x"), "fy": ("fy", "focal_y", "fl_y"),
 def _intrinsics_from_mapping(d: dict, path: Path) -> np.ndarray:
     for key in ("K", "intrinsics", "camera_matrix", "intrinsic_matrix"):
         if key in d:
-            K = np.asarray(d[key], dtype=np.float64)
+            try:
+                K = np.asarray(d[key], dtype=np.float64)
+            except (TypeError, ValueError) as e:
+                raise DataFormatError(path, f"'{key}' must hold 9 numbers (3x3 row-major): {e}") from e
             if K.size == 9:
                 return K.reshape(3, 3)
             raise DataFormatError(path, f"'{key}' must hold 9 numbers (3x3 row-major), got {K.size}")
@@ -239,7 +291,10 @@ def _intrinsics_from_mapping(d: dict, path: Path) -> np.ndarray:
         hit = [a for a in aliases if a in d]
         if not hit:
             raise DataFormatError(path, f"no '{name}' (or {aliases[1:]}) nor 'K' key; found {sorted(d)}")
-        vals[name] = float(d[hit[0]])
+        v = d[hit[0]]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise DataFormatError(path, f"'{hit[0]}' must be a number, got {str(v)[:40]!r}")
+        vals[name] = float(v)
     return np.array([[vals["fx"], 0.0, vals["cx"]], [0.0, vals["fy"], vals["cy"]], [0.0, 0.0, 1.0]])
 
 
@@ -250,8 +305,9 @@ def read_intrinsics(path: PathLike) -> np.ndarray:
 
     - JSON object with ``fx, fy, cx, cy`` (aliases ``x_offset/y_offset`` as RealSense dumps, ``ppx/ppy``), or a
       ``"K"`` / ``"intrinsics"`` / ``"camera_matrix"`` 3x3 (nested or flat row-major list).
-    - Text with 4 numbers ``fx fy cx cy``, 9 numbers (3x3 row-major, KITTI depth-completion ``intrinsics/*.txt``)
-      or 12 numbers (a 3x4 projection ``K [I | t]``, whose K is returned).
+    - Text with 4 numbers ``fx fy cx cy``, 9 numbers (3x3 row-major, KITTI depth-completion ``intrinsics/*.txt``),
+      12 numbers (a 3x4 projection ``K [I | t]``, whose K is returned) or 16 numbers (a 4x4 matrix with K in its
+      top-left 3x3, as ScanNet's ``intrinsic_color.txt``).
 
     Returns:
         float64 [3, 3].
@@ -259,12 +315,18 @@ def read_intrinsics(path: PathLike) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"read_intrinsics: no such file: {path}")
-    text = path.read_text()
+    raw = path.read_bytes()
+    if len(raw) > 1 << 20:
+        raise DataFormatError(path, f"{len(raw)} bytes: too large for an intrinsics file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DataFormatError(path, f"not a text or JSON file ({e})") from e
     if path.suffix.lower() == ".json" or text.lstrip().startswith("{"):
         try:
             d = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise DataFormatError(path, f"invalid JSON ({e})") from e
+        except (json.JSONDecodeError, RecursionError) as e:
+            raise DataFormatError(path, f"invalid JSON ({type(e).__name__}: {e})") from e
         if not isinstance(d, dict):
             raise DataFormatError(path, f"expected a JSON object, got {type(d).__name__}")
         K = _intrinsics_from_mapping(d, path)
@@ -281,8 +343,14 @@ def read_intrinsics(path: PathLike) -> np.ndarray:
         elif nums.size == 12:
             from .kitti import decompose_projection
             K, _ = decompose_projection(nums.reshape(3, 4), source=str(path))
+        elif nums.size == 16:
+            M = nums.reshape(4, 4)
+            if not (np.allclose(M[3], [0, 0, 0, 1]) and np.allclose(M[:3, 3], 0)):
+                raise DataFormatError(path, f"a 4x4 intrinsics matrix must be [[K, 0], [0, 1]]: {M.tolist()}")
+            K = M[:3, :3].copy()
         else:
-            raise DataFormatError(path, f"expected 4 (fx fy cx cy), 9 (3x3) or 12 (3x4) numbers, got {nums.size}")
+            raise DataFormatError(path, f"expected 4 (fx fy cx cy), 9 (3x3), 12 (3x4) or 16 (4x4) numbers, got "
+                                        f"{nums.size}")
     if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])
             and K[1, 0] == 0):
         raise DataFormatError(path, f"not a pinhole intrinsics matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
@@ -295,6 +363,36 @@ def _to_sample(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, name: str) -> 
     return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0),
             "depth": torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None],
             "intrinsics": torch.from_numpy(np.asarray(K, dtype=np.float32)), "name": name}
+
+
+def rgbd_sample(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, name: str, *, depth_K=None,
+                source: PathLike = "") -> Dict[str, object]:
+    """A frame dict from a colour image and its depth map, which may have another resolution (ARKit, ScanNet):
+    then the colour image is resampled onto the depth map's grid (:func:`resample_to_camera`; the ground truth
+    stays as measured) and the frame's intrinsics are the depth map's: ``depth_K``, or ``K`` scaled to the
+    depth size when only the size differs (:func:`depth_grid_intrinsics`)."""
+    if depth.shape == rgb.shape[:2] and depth_K is None:
+        return _to_sample(rgb, depth, K, name)
+    if depth_K is None:
+        (H, W), (h, w) = rgb.shape[:2], depth.shape
+        if abs(W / H - w / h) > 0.02 * (W / H):
+            raise DataFormatError(source, f"depth is {w}x{h} but its colour image is {W}x{H} (W x H), another "
+                                          "aspect ratio: give the depth camera's intrinsics (--depth-intrinsics)")
+        depth_K = depth_grid_intrinsics(K, (H, W), (h, w))
+    img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
+    return {"rgb": resample_to_camera(img, K, depth_K, depth.shape).clamp_(0, 1),
+            "depth": torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None],
+            "intrinsics": torch.from_numpy(np.asarray(depth_K, dtype=np.float32)), "name": name}
+
+
+def _intrinsics_value(intrinsics, func: str) -> np.ndarray:
+    """[3, 3] float64 from an array/tensor or an intrinsics file path."""
+    if isinstance(intrinsics, (str, Path)):
+        return read_intrinsics(intrinsics)
+    K = as_numpy(intrinsics, "intrinsics", func).astype(np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"{func}: intrinsics must be [3, 3], got {list(K.shape)}")
+    return K
 
 
 _AFFIX = re.compile(r"([-_.]?(color|colour|rgb|image|depth))$|^((color|colour|rgb|image|depth)[-_.]?)",
@@ -335,16 +433,24 @@ class RGBDFolder(torch.utils.data.Dataset):
         intrinsics: [3, 3] array/tensor or a path to an intrinsics file.
         rgb_pattern: glob for the colour images, relative to ``root`` (e.g. ``"color/*.jpg"``).
         depth_pattern: glob for the depth images (e.g. ``"depth/*.png"``).
+        max_depth, invalid: invalid-value rule of :func:`read_depth` (0 is always invalid).
+        depth_intrinsics: [3, 3] or a file: the depth camera's, when its depth maps have another resolution or
+            field of view than the colour images (by default, a depth map of another size but the same aspect
+            ratio gets the colour intrinsics scaled to its size). Frames then come at the depth resolution (the
+            colour image resampled onto it; see :func:`rgbd_sample`).
     """
 
     _RGB_DIRS = ("rgb", "color", "colour", "image", "images")
     _K_FILES = ("intrinsics.json", "intrinsics.txt", "camera.json", "camera_params.json", "K.txt")
 
     def __init__(self, root: PathLike, *, depth_scale: Optional[float] = None, intrinsics=None,
-                 rgb_pattern: Optional[str] = None, depth_pattern: Optional[str] = None):
+                 rgb_pattern: Optional[str] = None, depth_pattern: Optional[str] = None,
+                 max_depth: Optional[float] = None, invalid: Sequence[int] = (65535,), depth_intrinsics=None):
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"RGBDFolder: root is not a folder: {self.root}")
+        self.max_depth, self.invalid = max_depth, tuple(invalid)
+        self.depth_K = None if depth_intrinsics is None else _intrinsics_value(depth_intrinsics, "RGBDFolder")
         rgb_files, depth_files = self._discover(rgb_pattern, depth_pattern)
         depth_by_key = {}
         for p in depth_files:
@@ -387,10 +493,7 @@ class RGBDFolder(torch.utils.data.Dataset):
 
     def _intrinsics(self, intrinsics) -> Tuple[np.ndarray, Optional[float]]:
         if intrinsics is not None and not isinstance(intrinsics, (str, Path)):
-            K = as_numpy(intrinsics, "intrinsics", "RGBDFolder").astype(np.float64)
-            if K.shape != (3, 3):
-                raise ValueError(f"RGBDFolder: intrinsics must be [3, 3], got {list(K.shape)}")
-            return K, None
+            return _intrinsics_value(intrinsics, "RGBDFolder"), None
         path = Path(intrinsics) if intrinsics is not None else next(
             (self.root / n for n in self._K_FILES if (self.root / n).is_file()), None)
         if path is None:
@@ -410,11 +513,8 @@ class RGBDFolder(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> Dict[str, object]:
         rgb_path, depth_path = self.pairs[i]
         rgb = read_rgb(rgb_path)
-        depth = read_depth(depth_path, self.depth_scale)
-        if depth.shape != rgb.shape[:2]:
-            raise DataFormatError(depth_path, f"depth is {depth.shape[1]}x{depth.shape[0]} but its colour image "
-                                              f"{rgb_path.name} is {rgb.shape[1]}x{rgb.shape[0]} (W x H)")
-        return _to_sample(rgb, depth, self.K, self.keys[i])
+        depth = read_depth(depth_path, self.depth_scale, max_depth=self.max_depth, invalid=self.invalid)
+        return rgbd_sample(rgb, depth, self.K, self.keys[i], depth_K=self.depth_K, source=depth_path)
 
 
 class NYUv2H5(torch.utils.data.Dataset):

@@ -62,7 +62,11 @@ def read_kitti_calib(path: PathLike) -> Dict[str, np.ndarray]:
     if not path.is_file():
         raise FileNotFoundError(f"read_kitti_calib: no such file: {path}")
     out: Dict[str, np.ndarray] = {}
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DataFormatError(path, f"not a text file ({e})") from e
+    for lineno, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line:
             continue
@@ -115,7 +119,7 @@ def _calib_get(calib: Dict[str, np.ndarray], names, what: str, source: str) -> n
     for n in names:
         if n in calib:
             return calib[n]
-    raise KeyError(f"{source}: calibration has no {what} (looked for {list(names)}; has {sorted(calib)})")
+    raise DataFormatError(source, f"calibration has no {what} (looked for {list(names)}; has {sorted(calib)})")
 
 
 def kitti_camera(calib: Dict[str, np.ndarray], camera: int = 2) -> Tuple[np.ndarray, np.ndarray]:
@@ -170,7 +174,8 @@ def velodyne_to_camera(points, calib: Dict[str, np.ndarray], camera: int = 2) ->
     elif "R" in calib and "T" in calib:
         Tr = np.concatenate([calib["R"].reshape(3, 3), calib["T"].reshape(3, 1)], axis=1)
     else:
-        raise KeyError(f"velodyne_to_camera: calibration has no Tr_velo_to_cam (nor R + T); has {sorted(calib)}")
+        raise DataFormatError("velodyne_to_camera", f"calibration has no Tr_velo_to_cam (nor Tr_velo_cam, nor R + "
+                                                    f"T); has {sorted(calib)}")
     _, t = kitti_camera(calib, camera)
     x_rect0 = (pts[:, :3] @ Tr[:, :3].T + Tr[:, 3]) @ np.asarray(R0).reshape(3, 3).T
     return (x_rect0 + t).astype(np.float32)
