@@ -39,7 +39,8 @@ _SUMMARY = ("rmse", "mae", "rel", "delta1")
 
 def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Optional[float] = None,
                 intrinsics=None, image_size: Sequence[int] = (228, 304), rgb_glob: Optional[str] = None,
-                depth_glob: Optional[str] = None):
+                depth_glob: Optional[str] = None, max_depth: Optional[float] = None,
+                invalid: Sequence[int] = (65535,), depth_intrinsics=None):
     """Opens a data source by its ``--data`` spec (see the module docstring).
 
     Args:
@@ -51,6 +52,12 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
         image_size: (H, W) of synthetic frames.
         rgb_glob, depth_glob: for ``rgbd``, globs of the colour and depth images relative to the folder, when the
             automatic pairing (``rgb/`` + ``depth/`` folders, or colour/depth affixes in the names) does not apply.
+        max_depth, invalid: the depth images' invalid-value rule (:func:`pointfusion.data.read_depth`).
+        depth_intrinsics: for ``rgbd``/``tum``, the depth camera's [3, 3] (or a file) when it differs.
+
+    ``rgbd:FOLDER`` reads a TUM RGB-D sequence (associations file or rgb.txt + depth.txt,
+    :class:`pointfusion.data.TUMRGBD`) or a ScanNet export (:class:`pointfusion.data.ScanNetFolder`) when the
+    folder is one (``tum:`` / ``scannet:`` force it), else :class:`pointfusion.data.RGBDFolder`.
 
     Returns:
         (dataset, protocol): a map-style dataset whose items have ``rgb`` [3, H, W], ``depth`` [1, H, W] metres
@@ -74,9 +81,16 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
                          "kitti:FOLDER")
     from . import data
 
+    rule = {"max_depth": max_depth, "invalid": tuple(invalid)}
+    if kind == "tum" or (kind == "rgbd" and not (rgb_glob or depth_glob) and data.is_tum_folder(arg)):
+        ds = data.TUMRGBD(arg, depth_scale=depth_scale, intrinsics=intrinsics, depth_intrinsics=depth_intrinsics,
+                          **rule)
+        return _Subset(ds, samples), "nyu"
+    if kind == "scannet" or (kind == "rgbd" and not (rgb_glob or depth_glob) and data.is_scannet_folder(arg)):
+        return _Subset(data.ScanNetFolder(arg, depth_scale=depth_scale, **rule), samples), "nyu"
     if kind == "rgbd":
         ds = data.RGBDFolder(arg, depth_scale=depth_scale, intrinsics=intrinsics, rgb_pattern=rgb_glob,
-                             depth_pattern=depth_glob)
+                             depth_pattern=depth_glob, depth_intrinsics=depth_intrinsics, **rule)
         return _Subset(ds, samples), "nyu"
     if kind == "nyu":
         return _Subset(data.NYUv2H5(arg), samples), "nyu"
@@ -84,8 +98,8 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
         return _Subset(data.KittiDepthCompletion(arg), samples), "kitti"
     if kind == "kitti-lidar":
         return _Subset(KittiLidarHoldout(arg), samples), "kitti"
-    raise ValueError(f"pointfusion eval: --data {spec!r}: unknown source {kind!r} (synthetic, rgbd, nyu, kitti, "
-                     "kitti-lidar)")
+    raise ValueError(f"pointfusion eval: --data {spec!r}: unknown source {kind!r} (synthetic, rgbd, tum, scannet, "
+                     "nyu, kitti, kitti-lidar)")
 
 
 class KittiLidarHoldout(torch.utils.data.Dataset):
