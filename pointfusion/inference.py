@@ -7,23 +7,40 @@ integer coordinates (subtract 0.5 from cx, cy given in COLMAP's convention). Any
 internally and crops back). The depth comes back in the points' unit (metres with no points: the model then
 predicts from the image alone).
 
+Large images: the model runs at a working resolution whose longer side is at most ``max_side`` pixels
+(:data:`DEFAULT_MAX_SIDE`, chosen by measurement: about 4 s and 0.5 GB for the default model on 2 CPU cores, and
+close to the 228 x 304 it was trained at), and the depth comes back to the input size by joint bilateral
+upsampling guided by the full-resolution image (:func:`upsample_depth`), which keeps depth edges on colour edges.
+
 Shipped checkpoints live in ``pointfusion/weights/<name>/`` (see :data:`SHIPPED`); ``checkpoint=None`` uses
 ``"pointfusion"`` if shipped, else ``"pointfusion-small"``.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
+import time
+import warnings
 from pathlib import Path
-from typing import Optional, Union
+from typing import Callable, Optional, Union
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from . import checkpoint as ckpt
 
-__all__ = ["Prediction", "predict", "load_model", "SHIPPED", "default_checkpoint"]
+__all__ = ["Prediction", "predict", "load_model", "SHIPPED", "default_checkpoint", "upsample_depth",
+           "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
+
+DEFAULT_MAX_SIDE = 320
+"""Default working resolution of :func:`predict` (longer side, pixels); see the module docstring."""
+
+
+class InputWarning(UserWarning):
+    """Inputs that run but probably not as meant (no usable points, no point inside the image)."""
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 SHIPPED = ("pointfusion", "pointfusion-small")
@@ -89,8 +106,16 @@ def load_model(name_or_path: Union[str, Path, None] = None, *, device: Union[str
     """
     from .models import PointFusion, PointFusionConfig
 
+    import pickle
+
     d = _resolve(name_or_path)
-    weights, index = ckpt.load_tensors(d, "model", verify=verify)
+    try:
+        weights, index = ckpt.load_tensors(d, "model", verify=verify)
+    except (pickle.UnpicklingError, RuntimeError, EOFError) as e:
+        # torch.load(weights_only=True) refuses pickled objects (UnpicklingError) and fails on broken zips
+        first = next((line.strip() for line in str(e).splitlines() if line.strip()), type(e).__name__)
+        raise ckpt.CheckpointError(f"checkpoint {d}: its weights do not load ({type(e).__name__}: {first[:200]}); "
+                                   "a pointfusion checkpoint holds plain tensors only") from e
     mc = dict(index.get("metadata", {}).get("model_config", {}))
     names = {f.name for f in dataclasses.fields(PointFusionConfig)}
     unknown = sorted(set(mc) - names)
@@ -130,60 +155,215 @@ def _cached_model(checkpoint, device: torch.device) -> nn.Module:
 
 def _as_rgb(rgb) -> Tensor:
     """[3, H, W] float32 in [0, 1] from an H x W x 3 uint8 array/tensor or a [3, H, W] float tensor/array."""
+    if rgb is None:
+        raise ValueError("pointfusion.predict: rgb must be an H x W x 3 uint8 array or a [3, H, W] float tensor in "
+                         "[0, 1], got None")
     t = torch.from_numpy(np.ascontiguousarray(rgb)) if isinstance(rgb, np.ndarray) else rgb
     if not isinstance(t, Tensor):
         raise ValueError(f"pointfusion.predict: rgb must be a numpy array or torch tensor, got {type(rgb).__name__}")
     if t.dtype == torch.uint8:
         if t.dim() != 3 or t.shape[-1] != 3:
             raise ValueError(f"pointfusion.predict: a uint8 rgb must be H x W x 3, got shape {list(t.shape)}")
-        return t.permute(2, 0, 1).float().div(255.0)
-    if t.is_floating_point():
+        t = t.permute(2, 0, 1).float().div(255.0)
+    elif t.is_floating_point():
         if t.dim() != 3 or t.shape[0] != 3:
             hint = " (an H x W x 3 float image: pass rgb.permute(2, 0, 1), or uint8)" \
                 if t.dim() == 3 and t.shape[-1] == 3 else ""
             raise ValueError(f"pointfusion.predict: a float rgb must be [3, H, W] in [0, 1], got shape "
                              f"{list(t.shape)}{hint}")
+        bad = int((~torch.isfinite(t)).sum())
+        if bad:
+            raise ValueError(f"pointfusion.predict: rgb has {bad} NaN/inf values (of {t.numel()}); the depth "
+                             "would be NaN everywhere")
         if t.numel() and float(t.max()) > 1.5:
             raise ValueError(f"pointfusion.predict: a float rgb must be in [0, 1], got values up to "
                              f"{float(t.max()):.1f} (divide by 255, or pass uint8)")
-        return t.float()
-    raise ValueError(f"pointfusion.predict: rgb must be uint8 H x W x 3 or float [3, H, W], got dtype {t.dtype}")
+        t = t.float()
+    else:
+        raise ValueError(f"pointfusion.predict: rgb must be uint8 H x W x 3 or float [3, H, W], got dtype {t.dtype}")
+    if min(t.shape[-2:]) < 1:
+        raise ValueError(f"pointfusion.predict: rgb is empty (shape {list(t.shape)})")
+    return t
 
 
 def _as_float(x, name: str, shape_ok, expected: str) -> Tensor:
-    t = torch.from_numpy(np.ascontiguousarray(x)) if isinstance(x, np.ndarray) else torch.as_tensor(x)
+    if x is None:
+        raise ValueError(f"pointfusion.predict: {name} must be {expected}, got None")
+    if isinstance(x, np.ndarray) or not isinstance(x, Tensor):
+        try:
+            a = np.asarray(x)
+        except Exception as e:  # noqa: BLE001 - ragged lists and the like
+            raise ValueError(f"pointfusion.predict: {name} must be {expected} numbers ({e})") from e
+        if a.dtype.kind not in "biuf":
+            raise ValueError(f"pointfusion.predict: {name} must hold real numbers, got dtype {a.dtype}")
+        t = torch.from_numpy(np.ascontiguousarray(a))
+    else:
+        t = x
+        if t.is_complex():
+            raise ValueError(f"pointfusion.predict: {name} must hold real numbers, got dtype {t.dtype}")
     if not shape_ok(t.shape):
         raise ValueError(f"pointfusion.predict: {name} must be {expected}, got shape {list(t.shape)}")
-    return t.float()
+    return t.detach().float()
+
+
+def check_intrinsics(K, image_hw, name: str = "intrinsics") -> str:
+    """Empty string when ``K`` [3, 3] is a plausible pinhole matrix for an image of ``image_hw`` (H, W), else
+    what is wrong: not finite, fx or fy <= 0, last row not [0, 0, 1], or a focal length for a field of view
+    outside 0.05-175 degrees (e.g. fx = 1e12). The principal point may lie anywhere (crops keep it)."""
+    K = np.asarray(K, dtype=np.float64)
+    H, W = image_hw
+    if K.shape != (3, 3):
+        return f"{name} must be [3, 3], got shape {list(K.shape)}"
+    if not np.isfinite(K).all():
+        return f"{name} must be finite, got {K.tolist()}"
+    fx, fy = K[0, 0], K[1, 1]
+    if not (fx > 0 and fy > 0):
+        return f"{name}: fx, fy > 0 required, got fx = {fx:g}, fy = {fy:g}"
+    if not (np.allclose(K[2], [0, 0, 1]) and K[1, 0] == 0):
+        return (f"{name} must be a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()} "
+                "(last row must be [0, 0, 1])")
+    for f, size, axis in ((fx, W, "fx"), (fy, H, "fy")):
+        fov = math.degrees(2 * math.atan(size / (2 * f)))
+        if not 0.05 <= fov <= 175:
+            return (f"{name}: {axis} = {f:g} px gives a {fov:.3g} degree field of view over {size} px: not a "
+                    "camera (focal lengths are in pixels of this image, typically 0.5-2x its width)")
+    return ""
+
+
+def _area_intrinsics(K: Tensor, sx: float, sy: float) -> Tensor:
+    K2 = K.clone()
+    K2[0, 0] *= sx
+    K2[0, 1] *= sx
+    K2[1, 1] *= sy
+    K2[0, 2] = (K2[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K2[1, 2] + 0.5) * sy - 0.5
+    return K2
+
+
+@torch.no_grad()
+def upsample_depth(depth: Tensor, guide_lo: Tensor, guide: Tensor, *, others=(), sigma_color: float = 0.1,
+                   pixels_per_chunk: int = 1 << 21):
+    """Joint bilateral upsampling (Kopf et al., SIGGRAPH 2007) of a low-resolution depth map to the resolution
+    of its guide image: each output pixel averages its 2 x 2 nearest low-resolution depths with their bilinear
+    weights, each multiplied by how alike the guide's colour at the output pixel is to the low-resolution
+    guide's colour there (Gaussian, ``sigma_color`` in [0, 1] units, summed over RGB). A depth edge that lies on a
+    colour edge stays sharp instead of being smeared across it as bilinear upsampling does; in flat colour it
+    is bilinear upsampling.
+
+    Args:
+        depth: [h, w] float. guide_lo: [3, h, w] the image the depth was computed from. guide: [3, H, W].
+        others: more [h, w] maps upsampled with the same weights (e.g. the confidence).
+        pixels_per_chunk: output pixels per step (bounds the memory: about 100 bytes per pixel of a chunk;
+            few large steps are much faster than many small ones on a busy CPU).
+
+    Returns:
+        [H, W] float32 (a tuple with the upsampled ``others`` after it when they are given).
+    """
+    h, w = depth.shape
+    H, W = guide.shape[-2:]
+    maps = torch.stack([depth.float()] + [o.float() for o in others])  # [M, h, w]
+    M = maps.shape[0]
+    lo = torch.cat([guide_lo.float(), maps])  # colour and maps gathered together: [3 + M, h, w]
+    out = torch.empty(M, H, W)
+    xl = (torch.arange(W, dtype=torch.float32) + 0.5) * (w / W) - 0.5
+    x0 = torch.floor(xl).long()
+    fx = xl - x0
+    inv2c = 1.0 / (2 * sigma_color ** 2)
+    rows = max(1, pixels_per_chunk // max(W, 1))
+    for r0 in range(0, H, rows):
+        r1 = min(H, r0 + rows)
+        yl = (torch.arange(r0, r1, dtype=torch.float32) + 0.5) * (h / H) - 0.5
+        y0 = torch.floor(yl).long()
+        fy = yl - y0
+        g = guide[:, r0:r1].float()
+        den = torch.zeros(r1 - r0, W)
+        num = torch.zeros(M, r1 - r0, W)
+        for dy in (0, 1):
+            lo_rows = lo.index_select(1, (y0 + dy).clamp(0, h - 1))  # [3 + M, R, w]
+            wy = (fy if dy else 1 - fy)[:, None]
+            for dx in (0, 1):
+                q = lo_rows.index_select(2, (x0 + dx).clamp(0, w - 1))  # [3 + M, R, W]
+                wx = (fx if dx else 1 - fx)[None]
+                # a small floor keeps the weights from vanishing where no neighbour has the pixel's colour
+                wgt = torch.exp((g - q[:3]).square_().sum(0).mul_(-inv2c)).add_(1e-4).mul_(wy * wx)
+                den += wgt
+                num += wgt * q[3:]
+        out[:, r0:r1] = num / den
+    return out[0] if not others else tuple(out)
 
 
 @torch.no_grad()
 def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = None,
-            device: Union[str, torch.device, None] = None) -> Prediction:
+            device: Union[str, torch.device, None] = None, max_side: Optional[int] = DEFAULT_MAX_SIDE,
+            progress: Optional[Callable[[str], None]] = None) -> Prediction:
     """Dense depth for one image from sparse 3D points.
 
     Args:
-        rgb: H x W x 3 uint8 array, or [3, H, W] float tensor in [0, 1].
+        rgb: H x W x 3 uint8 array, or [3, H, W] float tensor in [0, 1] (finite).
         points: [N, 3] camera-frame points (array or tensor), N >= 0; any unit, the depth comes back in it.
+            Non-finite points and points behind the camera are ignored (a warning when none is left).
         intrinsics: [3, 3] of this image, pixels, pixel centres at integer coordinates.
         checkpoint: checkpoint path (see :func:`load_model`), a shipped name, or None for the shipped default.
         device: default CUDA when available, else the CPU. The model is cached between calls.
+        max_side: the model runs on the image resized so that its longer side is at most this (None or 0: at
+            full size); the depth is brought back to H x W by :func:`upsample_depth`.
+        progress: called with a short message at each stage (e.g. ``print``), for long runs.
 
     Returns:
         :class:`Prediction` with float32 [H, W] ``depth`` and ``confidence`` numpy arrays.
 
     Raises:
-        ValueError: inputs of the wrong shape or dtype (the message names the argument).
+        ValueError: inputs of the wrong shape, dtype or value (the message names the argument).
         FileNotFoundError: no such checkpoint, or none shipped for ``checkpoint=None``.
     """
     img = _as_rgb(rgb)
     pts = _as_float(points, "points", lambda s: len(s) == 2 and s[1] == 3, "[N, 3] (N may be 0)")
     K = _as_float(intrinsics, "intrinsics", lambda s: tuple(s) == (3, 3), "[3, 3]")
-    if not (torch.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
-        raise ValueError(f"pointfusion.predict: intrinsics must be finite with fx, fy > 0, got {K.tolist()}")
+    H, W = img.shape[-2:]
+    problem = check_intrinsics(K.double().numpy(), (H, W))
+    if problem:
+        raise ValueError(f"pointfusion.predict: {problem}")
+    if max_side is not None and (isinstance(max_side, bool) or not isinstance(max_side, int) or max_side < 0
+                                 or 0 < max_side < 8):
+        raise ValueError(f"pointfusion.predict: max_side must be an integer >= 8 (or None / 0 for full size), "
+                         f"got {max_side!r}")
+    usable = torch.isfinite(pts).all(1) & (pts[:, 2] > 0)
+    if len(pts) and not bool(usable.any()):
+        warnings.warn(f"none of the {len(pts)} points is usable (all non-finite or behind the camera, z <= 0): "
+                      "the depth comes from the image alone", InputWarning, stacklevel=2)
+    elif not len(pts):
+        warnings.warn("0 points: the depth comes from the image alone, in the scale the model learnt (metres "
+                      "for the shipped checkpoints)", InputWarning, stacklevel=2)
+    else:
+        p = pts[usable].double()
+        Kd = K.double()
+        u = Kd[0, 0] * p[:, 0] / p[:, 2] + Kd[0, 1] * p[:, 1] / p[:, 2] + Kd[0, 2]
+        v = Kd[1, 1] * p[:, 1] / p[:, 2] + Kd[1, 2]
+        inside = (u > -0.5) & (u < W - 0.5) & (v > -0.5) & (v < H - 0.5)
+        if not bool(inside.any()):
+            warnings.warn(f"none of the {int(usable.sum())} usable points projects into the {W}x{H} image: check "
+                          "the intrinsics and that the points are in the camera frame (x right, y down, z "
+                          "forward)", InputWarning, stacklevel=2)
     dev = _device(device)
     model = _cached_model(checkpoint, dev)
-    out = model(img[None].to(dev), pts[None].to(dev), K[None].to(dev))
-    return Prediction(depth=out["depth"][0, 0].float().cpu().numpy(),
-                      confidence=out["confidence"][0, 0].float().cpu().numpy())
-
+    note = progress or (lambda msg: None)
+    img_run, K_run = img, K
+    if max_side and max(H, W) > max_side:
+        s = max_side / max(H, W)
+        h, w = max(1, round(H * s)), max(1, round(W * s))
+        img_run = F.interpolate(img[None], size=(h, w), mode="area")[0]
+        K_run = _area_intrinsics(K, w / W, h / H)
+        note(f"model at {w}x{h} (input {W}x{H}, --max-side {max_side}), {int(usable.sum())} points")
+    else:
+        note(f"model at {W}x{H}, {int(usable.sum())} points")
+    t0 = time.perf_counter()
+    out = model(img_run[None].to(dev), pts[None].to(dev), K_run[None].to(dev))
+    depth, conf = out["depth"][0, 0].float().cpu(), out["confidence"][0, 0].float().cpu()
+    if img_run is not img:
+        t1 = time.perf_counter()
+        note(f"model {t1 - t0:.1f} s; upsampling the depth to {W}x{H} (joint bilateral)")
+        depth, conf = upsample_depth(depth, img_run, img, others=(conf,))
+        note(f"upsampling {time.perf_counter() - t1:.1f} s")
+    else:
+        note(f"model {time.perf_counter() - t0:.1f} s")
+    return Prediction(depth=depth.numpy(), confidence=conf.numpy())

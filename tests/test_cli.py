@@ -122,13 +122,13 @@ def test_predict_from_a_colmap_model(tmp_path, capsys, tiny_checkpoint):
     ("missing_points", "--points .*nope.npy: no such file"),
     ("bad_intrinsics", r"--intrinsics '1,2,3': expected 4 numbers \(fx,fy,cx,cy\), 9 .* got 3 numbers"),
     ("no_intrinsics", "pts.npy: give --intrinsics"),
-    ("bad_size", "sparse depth is 40x30 but --image is 640x480"),
+    ("bad_size", "sparse depth is 50x30 but --image is 640x480 .*another aspect ratio"),
     ("bad_format", "unknown format '.xyz'"),
     ("missing_checkpoint", "checkpoint .*nowhere: no such file or directory"),
 ])
 def test_predict_errors(tmp_path, capsys, tiny_checkpoint, case, match):
     sparse_inputs(tmp_path)
-    np.save(tmp_path / "small.npy", np.zeros((30, 40), np.float32))
+    np.save(tmp_path / "small.npy", np.zeros((30, 50), np.float32))  # 30 x 40 would be scaled (same aspect)
     (tmp_path / "p.xyz").write_text("1 2 3\n")
     args = {"image": TUM / "TUM_color.png", "points": tmp_path / "pts.npy", "intrinsics": K_TEXT,
             "checkpoint": tiny_checkpoint}
