@@ -377,7 +377,7 @@ def _load_points(args, image_hw, K):
             raise DataError(f"pointfusion predict: --points {path}: must hold real numbers, got dtype {a.dtype}"
                             + (" (complex: which part is the point?)" if a.dtype.kind == "c" else ""))
         if a.ndim == 2 and a.shape[1] == 3 and a.shape != (H, W):
-            return np.asarray(a, dtype=np.float32), K, "--intrinsics"
+            return np.array(a, dtype=np.float32), K, "--intrinsics"  # a copy: the mmap is read-only
         if a.ndim == 2 and a.shape[1] in (4, 6, 7) and a.shape != (H, W):
             raise DataError(f"pointfusion predict: --points {path}: shape [{a.shape[0]}, {a.shape[1]}] is neither "
                             f"[N, 3] camera-frame points nor an [H, W] = [{H}, {W}] depth map; for points with "

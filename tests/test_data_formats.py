@@ -604,3 +604,168 @@ def test_ply_corrupt(tmp_path):
     (tmp_path / "hdr.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n")
     with pytest.raises(DataFormatError, match=r"hdr\.ply.*end_header"):
         pd.read_ply(tmp_path / "hdr.ply")
+
+
+# ---- issue 14: sensor conventions, TUM and ScanNet layouts, depth of another resolution ----------------------------
+def _png16(path: Path, raw: np.ndarray) -> None:
+    PIL.fromarray(raw.astype(np.uint16)).save(path)
+
+
+def test_depth_invalid_values_and_max_depth(tmp_path):
+    raw = np.array([[0, 300, 65535], [1000, 20000, 65534]], np.uint16)
+    _png16(tmp_path / "k.png", raw)
+    d = pd.read_depth(tmp_path / "k.png", 1000.0)  # 65535 is Kinect's "no measurement": invalid by default
+    np.testing.assert_allclose(d, [[0, 0.3, 0], [1.0, 20.0, 65.534]], rtol=1e-6)
+    np.testing.assert_allclose(pd.read_depth(tmp_path / "k.png", 1000.0, max_depth=10.0),
+                               [[0, 0.3, 0], [1.0, 0, 0]], rtol=1e-6)
+    assert pd.read_depth(tmp_path / "k.png", 1000.0, invalid=())[0, 2] == np.float32(65.535)
+    assert pd.read_depth(tmp_path / "k.png", 1000.0, invalid=(300,))[0, 1] == 0
+    with pytest.raises(ValueError, match="max_depth must be > 0"):
+        pd.read_depth(tmp_path / "k.png", 1000.0, max_depth=0)
+
+
+def test_depth_conventions_table():
+    assert set(pd.DEPTH_CONVENTIONS) >= {"kinect", "7scenes", "tum", "kitti", "scannet", "arkit", "realsense"}
+    assert pd.depth_convention("TUM")["scale"] == 5000 and pd.depth_convention("7-Scenes")["invalid"] == (65535,)
+    assert pd.depth_convention("kitti")["scale"] == 256 and pd.depth_convention("arkit")["max_depth"] == 5.0
+    with pytest.raises(ValueError, match="unknown sensor 'lidarx'"):
+        pd.depth_convention("lidarx")
+
+
+def test_complex_npy_depth_is_refused(tmp_path):
+    np.save(tmp_path / "c.npy", np.ones((4, 5), np.complex64))
+    with pytest.raises(DataFormatError, match="real numbers, got dtype complex64"):
+        pd.read_depth(tmp_path / "c.npy", 1.0)
+
+
+def test_written_files_are_0644(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        pd.write_depth_png(tmp_path / "d.png", np.ones((3, 4)), 1000)
+        pd.write_rgb(tmp_path / "c.png", np.zeros((3, 4, 3), np.uint8))
+        pd.write_ply(tmp_path / "p.ply", np.zeros((2, 3), np.float32))
+    finally:
+        os.umask(old)
+    for name in ("d.png", "c.png", "p.ply"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o644, name
+
+
+def test_read_intrinsics_4x4_and_bad_json_values(tmp_path):
+    (tmp_path / "intrinsic_color.txt").write_text("1170.2 0 647.8 0\n0 1170.2 483.8 0\n0 0 1 0\n0 0 0 1\n")
+    K = pd.read_intrinsics(tmp_path / "intrinsic_color.txt")
+    assert K[0, 0] == 1170.2 and K[1, 2] == 483.8 and K.shape == (3, 3)
+    (tmp_path / "k.json").write_text(json.dumps({"fx": "wide", "fy": 1, "cx": 1, "cy": 1}))
+    with pytest.raises(DataFormatError, match="'fx' must be a number"):
+        pd.read_intrinsics(tmp_path / "k.json")
+    (tmp_path / "b.txt").write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(DataFormatError, match="not a text or JSON file"):
+        pd.read_intrinsics(tmp_path / "b.txt")
+
+
+def _tum_sequence(root: Path, stamps_rgb, stamps_depth, H=6, W=8):
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    for i, t in enumerate(stamps_rgb):
+        PIL.fromarray(np.full((H, W, 3), 10 * i, np.uint8)).save(root / "rgb" / f"{t:.6f}.png")
+    for i, t in enumerate(stamps_depth):
+        _png16(root / "depth" / f"{t:.6f}.png", np.full((H, W), 5000 * (i + 1)))  # i + 1 metres at /5000
+    (root / "rgb.txt").write_text("# color images\n# timestamp filename\n"
+                                  + "".join(f"{t:.6f} rgb/{t:.6f}.png\n" for t in stamps_rgb))
+    (root / "depth.txt").write_text("# depth maps\n" + "".join(f"{t:.6f} depth/{t:.6f}.png\n" for t in stamps_depth))
+
+
+def test_tum_pairs_rgb_and_depth_by_nearest_timestamp(tmp_path):
+    # colour at 30 Hz, depth offset by a few ms and one depth frame missing; the first colour frame has no partner
+    rgb_t = [100.000, 100.033, 100.067, 100.100]
+    depth_t = [100.040, 100.070, 100.104]
+    root = tmp_path / "rgbd_dataset_freiburg2_desk"
+    _tum_sequence(root, rgb_t, depth_t)
+    assert pd.is_tum_folder(root) and not pd.is_tum_folder(tmp_path)
+    ds = pd.TUMRGBD(root)
+    assert [ds.names[i] for i in range(len(ds))] == ["100.033000", "100.067000", "100.100000"]
+    item = ds[0]
+    assert float(item["depth"][0, 0, 0]) == 1.0 and abs(float(item["rgb"][0, 0, 0]) - 10 / 255) < 1e-6
+    assert item["intrinsics"][0, 0] == pytest.approx(520.9)  # freiburg2 from the folder's name
+    assert pd.associate([1.0, 2.0], [1.5]) == []  # 0.5 s apart: no pair within 0.02 s
+    assert pd.associate([1.0, 1.01], [1.009]) == [(1, 0)]  # the closer one wins
+
+
+def test_tum_associations_file_either_order_and_errors(tmp_path):
+    root = tmp_path / "seq"
+    _tum_sequence(root, [5.0, 6.0], [5.001, 6.001])
+    (root / "rgb.txt").unlink()
+    (root / "associations.txt").write_text("6.001 depth/6.001000.png 6.000000 rgb/6.000000.png\n"
+                                           "5.000000 rgb/5.000000.png 5.001 depth/5.001000.png\n")
+    (root / "intrinsics.json").write_text(json.dumps({"fx": 10, "fy": 10, "cx": 3.5, "cy": 2.5}))
+    ds = pd.TUMRGBD(root)
+    assert len(ds) == 2 and ds.depth_scale == 5000 and float(ds[0]["depth"][0, 0, 0]) == 2.0
+    assert ds[0]["intrinsics"][0, 0] == 10
+    (root / "associations.txt").write_text("5.0 rgb/5.000000.png 5.001 depth/missing.png\n")
+    with pytest.raises(DataFormatError, match="1 listed file\\(s\\) missing"):
+        pd.TUMRGBD(root)
+    (root / "associations.txt").write_text("five rgb/5.000000.png 5.001 depth/5.001000.png\n")
+    with pytest.raises(DataFormatError, match="line 1: expected a timestamp"):
+        pd.TUMRGBD(root)
+    (root / "associations.txt").unlink()
+    (root / "intrinsics.json").unlink()
+    with pytest.raises(DataFormatError, match="not a TUM RGB-D folder"):
+        pd.TUMRGBD(root)
+
+
+def test_tum_fr1_rpy_from_its_readme():
+    root = SHARED / "tum_fr1_rpy"
+    if not root.is_dir():
+        pytest.skip("../shared/data/rgbd is not available")
+    from pointfusion.evaluate import open_frames
+
+    frames, protocol = open_frames(f"rgbd:{root}")
+    assert len(frames) == 70 and protocol == "nyu"
+    item = frames[0]
+    assert item["rgb"].shape == (3, 480, 640) and item["depth"].shape == (1, 480, 640)
+    valid = item["depth"][item["depth"] > 0]
+    assert 0.5 < float(valid.min()) and float(valid.max()) < 4.0 and 0.6 < valid.numel() / (480 * 640) < 0.9
+    assert item["intrinsics"][0, 0] == pytest.approx(517.3) and item["intrinsics"][1, 2] == pytest.approx(255.3)
+
+
+def test_depth_of_another_resolution_is_read_on_its_own_grid(tmp_path):
+    """ARKit-style: a 4x smaller depth map of the same field of view; the frame comes at the depth resolution with
+    the colour intrinsics scaled, and the colour image resampled so that its left/right halves stay put."""
+    (tmp_path / "rgb").mkdir()
+    (tmp_path / "depth").mkdir()
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[:, 32:] = 255
+    PIL.fromarray(rgb).save(tmp_path / "rgb" / "0.png")
+    pd.write_depth_png(tmp_path / "depth" / "0.png", np.full((12, 16), 2.0), 1000)
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    item = pd.RGBDFolder(tmp_path, depth_scale=1000, intrinsics=K)[0]
+    assert item["rgb"].shape == (3, 12, 16) and item["depth"].shape == (1, 12, 16)
+    np.testing.assert_allclose(item["intrinsics"].numpy(), [[15, 0, 7.5], [0, 15, 5.5], [0, 0, 1]], atol=1e-6)
+    assert float(item["rgb"][:, :, :8].max()) < 0.01 and float(item["rgb"][:, :, 8:].min()) > 0.99
+    # identity resampling
+    img = torch.rand(3, 6, 8)
+    torch.testing.assert_close(pd.resample_to_camera(img, K, K, (6, 8)), img, atol=1e-5, rtol=0)
+
+
+def test_scannet_folder(tmp_path):
+    root = tmp_path / "scene0000_00"
+    for d in ("color", "depth", "intrinsic", "pose"):
+        (root / d).mkdir(parents=True)
+    H, W, h, w = 64, 80, 32, 40
+    for i in range(2):
+        rgb = np.zeros((H, W, 3), np.uint8)
+        rgb[:, W // 2:] = 200
+        PIL.fromarray(rgb).save(root / "color" / f"{i}.jpg", quality=95)
+        pd.write_depth_png(root / "depth" / f"{i}.png", np.full((h, w), 1.5 + i), 1000)
+    (root / "intrinsic" / "intrinsic_color.txt").write_text("70 0 39.5 0\n0 70 31.5 0\n0 0 1 0\n0 0 0 1\n")
+    (root / "intrinsic" / "intrinsic_depth.txt").write_text("36 0 19.5 0\n0 36 15.5 0\n0 0 1 0\n0 0 0 1\n")
+    assert pd.is_scannet_folder(root)
+    from pointfusion.evaluate import open_frames
+
+    frames, _ = open_frames(f"rgbd:{root}")
+    item = frames[1]
+    assert item["rgb"].shape == (3, h, w) and float(item["depth"][0, 0, 0]) == 2.5
+    assert item["intrinsics"][0, 0] == 36 and item["name"] == "1"
+    assert float(item["rgb"][:, :, :18].max()) < 0.1 and float(item["rgb"][:, :, 22:].min()) > 0.7
