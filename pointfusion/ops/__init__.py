@@ -2,6 +2,7 @@
 
 Importing this package runs every Python-side registration; ``pointfusion/__init__`` loads ``_C`` first.
 """
+from .densify import Densified, densify, densify_uv
 from .fkaconv import fkaconv
 from .knn import KNN, knn
 from .projection import Projection, SparseDepthMap, project_points, scale_intrinsics, sparse_depth
@@ -9,4 +10,5 @@ from .sampling import sample_support
 from .scatter import gather_from_image, scatter_to_image
 
 __all__ = ["KNN", "knn", "Projection", "SparseDepthMap", "project_points", "scale_intrinsics", "sparse_depth",
-           "scatter_to_image", "gather_from_image", "fkaconv", "sample_support"]
+           "scatter_to_image", "gather_from_image", "fkaconv", "sample_support",
+           "Densified", "densify", "densify_uv"]

@@ -1,0 +1,119 @@
+"""Dense fill of sparse depth: ``densify_uv`` (points given in pixel coordinates) and ``densify`` (3D points).
+
+Sector-nearest inverse-distance weighting in the image plane (the method and its measurements:
+docs/ops_densify.md). Pixel convention of every pointfusion op: pixel centres sit at integer coordinates, pixel
+(i, j) (row i, column j) covers u in [j - 0.5, j + 0.5) and v in [i - 0.5, i + 0.5).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional, Sequence
+
+import torch
+from torch import Tensor
+
+from .. import _config, reference
+from ._common import image_size_arg
+from .projection import project_points
+
+__all__ = ["Densified", "densify", "densify_uv"]
+
+_OP = "pointfusion::densify"
+
+
+class Densified(NamedTuple):
+    """Result of :func:`densify_uv` and :func:`densify`.
+
+    Attributes:
+        depth: [B, 1, H, W] the dense fill; 0 in the images of clouds without a valid point.
+        distance: [B, 1, H, W] distance in pixels from each pixel centre to the nearest valid point; ``inf`` in
+            the images of clouds without a valid point.
+    """
+
+    depth: Tensor
+    distance: Tensor
+
+
+def _check_args(uv: Tensor, depth: Tensor, sectors: int, power: float) -> None:
+    if not isinstance(uv, Tensor) or not isinstance(depth, Tensor):
+        raise TypeError(f"{_OP}: uv and depth must be tensors, got {type(uv).__name__} and {type(depth).__name__}")
+    if uv.dim() != 3 or uv.shape[2] != 2:
+        raise ValueError(f"{_OP}: uv must be [B, N, 2], got {list(uv.shape)}")
+    if depth.shape != uv.shape[:2]:
+        raise ValueError(f"{_OP}: depth must be [B, N] = {list(uv.shape[:2])} like uv, got {list(depth.shape)}")
+    if sectors not in (1, 4, 8):
+        raise ValueError(f"{_OP}: sectors must be 1, 4 or 8, got {sectors}")
+    if not (isinstance(power, (int, float)) and math.isfinite(power) and power >= 0):
+        raise ValueError(f"{_OP}: power must be a finite number >= 0, got {power}")
+
+
+def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths: Optional[Tensor] = None,
+               sectors: int = 4, power: float = 2.0) -> Densified:
+    """Dense depth of an H x W grid from sparse points given in pixel coordinates.
+
+    Per pixel centre q and per angular sector around q (``sectors`` = 1, 4 quadrants or 8 octants), the nearest
+    valid point is found (ties: the lower index); the pixel's depth is the inverse-distance weighted mean of
+    these (at most ``sectors``) depths, with weights ``(d2 + 1e-12)^(-power / 2)`` (d2 the squared distance in
+    pixels), so a point on a pixel centre reproduces its depth. Exact rules: :func:`pointfusion.reference.densify`.
+
+    A point is valid when it lies inside ``lengths``, ``uv`` and ``depth`` are finite, ``depth > 0`` and ``uv``
+    is inside the pixel area ``[-0.5, W - 0.5) x [-0.5, H - 0.5)``; other points are ignored (not an error).
+
+    Args:
+        uv: [B, N, 2] pixel coordinates (u column, v row), float16/bfloat16/float32/float64 (half types are
+            computed in float32).
+        depth: [B, N] depths, same dtype and device.
+        image_size: (H, W) of the output grid, both > 0.
+        lengths: optional int64 [B], valid points per cloud (default N).
+        sectors: 1 (plain nearest-point IDW of one point, i.e. nearest-neighbour fill), 4 or 8.
+        power: the inverse-distance exponent, finite and >= 0 (0: the mean of the sector nearests).
+
+    Returns:
+        :class:`Densified` ``(depth [B, 1, H, W], distance [B, 1, H, W])``, dtype of ``uv``. **Not
+        differentiable**: no gradient flows to ``uv`` or ``depth`` (the outputs are detached).
+
+    Example:
+        >>> uv = torch.tensor([[[10.0, 5.0], [40.0, 20.0]]]); z = torch.tensor([[1.0, 3.0]])
+        >>> fill, dist = pointfusion.ops.densify_uv(uv, z, (32, 48))
+    """
+    H, W = image_size_arg("densify", image_size)
+    _check_args(uv, depth, sectors, power)
+    if uv.dtype != depth.dtype:
+        raise ValueError(f"{_OP}: uv and depth must have the same dtype, got {uv.dtype} and {depth.dtype}")
+    if not (H > 0 and W > 0):
+        raise ValueError(f"{_OP}: image_size (H, W) must be positive, got ({H}, {W})")
+    if lengths is not None:
+        lengths = lengths.to(uv.device)
+    dense, dist = reference.densify(uv.detach(), depth.detach(), (H, W), lengths=lengths, sectors=sectors,
+                                    power=power)
+    return Densified(dense, dist)
+
+
+def densify(points: Tensor, intrinsics: Tensor, image_size: Sequence[int], *, lengths: Optional[Tensor] = None,
+            sectors: int = 4, power: float = 2.0) -> Densified:
+    """Dense depth of an H x W grid from sparse 3D points: :func:`project_points`, then :func:`densify_uv`.
+
+    Args:
+        points: [B, N, 3] in the camera frame (x right, y down, z forward), float16/bfloat16/float32/float64.
+        intrinsics: [B, 3, 3] or [3, 3] K of the output grid (see :func:`scale_intrinsics`), same device.
+        image_size: (H, W), both > 0.
+        lengths: optional int64 [B], valid points per cloud (default N).
+        sectors, power: as :func:`densify_uv`.
+
+    Returns:
+        :class:`Densified` ``(depth [B, 1, H, W], distance [B, 1, H, W])``, dtype of ``points``; not
+        differentiable. The fill's depth is the camera-frame z; points behind the camera, non-finite or outside
+        the grid are ignored.
+    """
+    H, W = image_size_arg("densify", image_size)
+    if not isinstance(points, Tensor) or points.dim() != 3 or points.shape[2] != 3:
+        raise ValueError(f"{_OP}: points must be a [B, N, 3] tensor, got "
+                         f"{list(points.shape) if isinstance(points, Tensor) else type(points).__name__}")
+    out_dtype = points.dtype
+    compute = torch.float64 if points.dtype == torch.float64 else torch.float32
+    with torch.no_grad():
+        proj = project_points(points.detach().to(compute), intrinsics.detach().to(compute), (H, W), lengths=lengths)
+        res = densify_uv(proj.uv, proj.depth, (H, W), lengths=lengths, sectors=sectors, power=power)
+    if out_dtype != compute:
+        res = Densified(res.depth.to(out_dtype), res.distance.to(out_dtype))
+    return res
