@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -326,3 +327,39 @@ def test_eval_ipbasic_handles_depths_beyond_100m():
     r = evaluate(None, frames, counts=(40,), patterns=("uniform",), baselines=["ipbasic"])
     m = r["metrics"]["uniform"]["ipbasic"]["40"]
     assert m["rmse"] is not None and m["rmse"] < 20
+
+
+@REAL
+def test_predict_sparse_png_with_kinect_no_measurement_code(tmp_path, capsys, tiny_checkpoint):
+    """Issue 14: 20 pixels of 65535 (Kinect's "no measurement") were read as 65.5 m points."""
+    from PIL import Image
+
+    raw = np.zeros((480, 640), np.uint16)
+    rng = np.random.default_rng(0)
+    idx = rng.choice(480 * 640, 220, replace=False)
+    raw.flat[idx[:200]] = rng.integers(800, 3000, 200)
+    raw.flat[idx[200:]] = 65535
+    Image.fromarray(raw).save(tmp_path / "kinect.png")
+    base = ["predict", "--image", TUM / "TUM_color.png", "--points", tmp_path / "kinect.png", "--intrinsics",
+            K_TEXT, "--checkpoint", tiny_checkpoint, "--device", "cpu", "--max-side", "64"]
+    code, out, err = run_cli(base + ["--out", tmp_path / "a"], capsys)
+    assert code == 0, err
+    assert "640x480, 200 points" in out
+    code, out, err = run_cli(base + ["--out", tmp_path / "b", "--max-depth", "2.0"], capsys)
+    assert code == 0 and re.search(r"640x480, (\d+) points", out) and \
+        int(re.search(r"640x480, (\d+) points", out).group(1)) == int(((raw > 0) & (raw <= 2000)).sum())
+    code, out, err = run_cli(base + ["--out", tmp_path / "c", "--depth-invalid", "none"], capsys)
+    assert code == 0 and "640x480, 220 points" in out
+
+
+def test_eval_tum_sequence_from_its_readme(tmp_path, capsys):
+    """`pointfusion eval --data rgbd:../shared/data/rgbd/tum_fr1_rpy` (associations.txt, depth/5000,
+    intrinsics.json) reads the TUM layout; two frames, baselines only."""
+    root = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "rgbd" / "tum_fr1_rpy"
+    if not root.is_dir():
+        pytest.skip("../shared/data/rgbd is not available")
+    code, out, err = run_cli(["eval", "--data", f"rgbd:{root}", "--no-model", "--samples", 2, "--counts", 32,
+                              "--patterns", "uniform", "--baselines", "nearest", "--out", tmp_path], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "results.json").read_text())
+    assert r["frames"] == 2 and 0.05 < r["metrics"]["uniform"]["nearest"]["32"]["rmse"] < 1.0
