@@ -122,7 +122,7 @@ def load_model(name_or_path: Union[str, Path, None] = None, *, device: Union[str
     if unknown:
         raise ckpt.CheckpointError(f"checkpoint {d}: model_config has fields {unknown} that this version's "
                                    "PointFusionConfig does not know (a newer pointfusion wrote it?)")
-    model = PointFusion(PointFusionConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in mc.items()}))
+    model = PointFusion(PointFusionConfig.from_dict(mc))  # a config from before the fill model: the paper's network
     weights = {k: v.float() if v.is_floating_point() else v for k, v in ckpt.strip_prefixes(weights).items()}
     missing, unexpected = model.load_state_dict(weights, strict=False)
     if missing or unexpected:
