@@ -33,8 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["depth_loss", "gradient_loss", "normal_loss", "hu_loss", "multiscale_loss", "downsample_depth",
-           "MultiScaleHuLoss", "DEFAULT_GAMMAS"]
+__all__ = ["depth_loss", "gradient_loss", "normal_loss", "hu_loss", "log_l1_loss", "multiscale_loss",
+           "downsample_depth", "MultiScaleHuLoss", "DEFAULT_GAMMAS"]
 
 DEFAULT_GAMMAS = (1.0, 0.75, 0.5, 0.25, 0.125)
 """Per-scale weights of the paper, finest scale first."""
@@ -256,10 +256,31 @@ def downsample_depth(depth: Tensor, mask: Optional[Tensor] = None, *, size: tupl
         return torch.where(ms, total / count.clamp_min(torch.finfo(g.dtype).tiny), torch.zeros_like(total)), ms
 
 
+def log_l1_loss(pred: Tensor, gt: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+    """Masked mean of ``|ln pred - ln gt|`` over the valid pixels: a relative error that grows without bound.
+
+    Hu's log term ``ln(|d - g| + alpha)`` flattens for large errors, so a few pixels far off (a corner predicted
+    at 40x the scene depth) barely count; this term makes every such pixel cost its full log ratio.
+
+    Args:
+        pred: [B, 1, H, W] float predicted depth (> 0; clamped to 1e-6 inside the log).
+        gt: [B, 1, H, W] float ground-truth depth, same unit as ``pred``.
+        mask: [B, 1, H, W] bool valid pixels, or None for ``gt > 0``; ANDed with ``isfinite(gt)``.
+
+    Returns:
+        0-dim float32 (float64 for float64 inputs) tensor; 0 when no pixel is valid.
+    """
+    d, g, m = _prepare("log_l1_loss", pred, gt, mask)
+    with _no_autocast(d.device):
+        err = (torch.log(d.clamp_min(1e-6)) - torch.log(g.clamp_min(1e-6))).abs()
+        err = torch.where(m, err, torch.zeros_like(err))
+        return err.sum() / m.sum().clamp_min(1).to(err.dtype)
+
+
 def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] = None, *,
                     gammas: Sequence[float] = DEFAULT_GAMMAS, alpha: float = 0.5, lam: float = 1.0,
-                    mu: float = 1.0) -> Tensor:
-    """Point-Fusion's multi-scale loss ``sum_s gammas[s] * hu_loss(preds[s], gt_s, mask_s)``.
+                    mu: float = 1.0, l1: float = 0.0) -> Tensor:
+    """Point-Fusion's multi-scale loss ``sum_s gammas[s] * (hu_loss + l1 * log_l1_loss)(preds[s], gt_s, mask_s)``.
 
     Each prediction is compared at its own resolution; ``gt_s`` and ``mask_s`` come from :func:`downsample_depth`
     (masked average pooling of the full-resolution GT), so the gradient and normal terms at scale s use ``mask_s``
@@ -272,6 +293,7 @@ def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] 
         gammas: one weight per scale, finest first; ``len(gammas)`` must equal ``len(preds)`` (the paper's five
             scales by default; pass your own for the 2-6 Fusion-Net ablations).
         alpha, lam, mu: as :func:`hu_loss`.
+        l1: weight of :func:`log_l1_loss` beside the Hu loss at every scale (0: the paper's loss).
 
     Returns:
         0-dim float32 (float64 for float64 inputs) tensor; 0 when no pixel is valid.
@@ -295,7 +317,10 @@ def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] 
             raise ValueError(f"pointfusion.losses.{fn}: preds[{s}] is {h} x {w}, larger than gt "
                              f"{gt.shape[-2]} x {gt.shape[-1]} (preds are finest first, at most the GT size)")
         gs, ms = downsample_depth(gt, mask, size=(h, w))
-        term = gamma * hu_loss(pred, gs, ms, alpha=alpha, lam=lam, mu=mu)
+        term = hu_loss(pred, gs, ms, alpha=alpha, lam=lam, mu=mu)
+        if l1:
+            term = term + l1 * log_l1_loss(pred, gs, ms)
+        term = gamma * term
         total = term if total is None else total + term
     return total
 

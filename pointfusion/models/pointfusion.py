@@ -33,6 +33,7 @@ intrinsics use ``scale_intrinsics(..., mode="stride")`` and upsampling maps coar
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Optional
@@ -57,6 +58,16 @@ class PointFusionConfig:
         use_3d_branch / use_confidence: ablation switches.
         neighbors: K of the FKAConv neighbourhoods; kernel_size: S of FKAConv.
         max_log_depth: clamp of the predicted log(depth / unit) for numerical safety.
+        prior: ``"fill"``: every scale predicts log(depth) as log(fill) + a residual whose last layers start at
+            zero (an untrained model *is* the dense fill of :func:`pointfusion.ops.densify_uv`); ``"none"``: the
+            paper's network, which predicts log(depth / unit) directly.
+        guidance: feed [log fill, log sparse depth, mask, log(1 + distance to the nearest point)] of each scale
+            to every Fusion-Net, not only to the stem (only with ``prior="fill"``).
+        point_depth_feature: give the 3D branch each point's own log(depth / unit) as an extra input channel.
+        fill_sectors: ``sectors`` of the dense fill (1, 4 or 8).
+        max_points_3d: the 3D branch (kNN + FKAConv) runs on at most this many points per sample, an evenly
+            spread subset of the valid ones (the fill and the sparse maps always use every point), so that a full
+            LiDAR scan or an AR depth map costs what a few thousand points cost. 0: no limit.
     """
 
     channels: tuple = (32, 64, 128, 160, 192)
@@ -69,7 +80,35 @@ class PointFusionConfig:
     neighbors: int = 16
     kernel_size: int = 16
     max_log_depth: float = 8.0
+    prior: str = "fill"
+    guidance: bool = True
+    point_depth_feature: bool = True
+    fill_sectors: int = 4
+    max_points_3d: int = 4096
     extra: dict = field(default_factory=dict)
+
+    # Fields added with the fill model, and the values that give the paper's network: a saved config without
+    # ``prior`` was written before they existed.
+    PAPER = {"prior": "none", "guidance": False, "point_depth_feature": False, "max_points_3d": 0}
+
+    @classmethod
+    def paper(cls, **overrides) -> "PointFusionConfig":
+        """The paper's architecture (Huynh et al. 2021): direct log-depth prediction, sparse depth into the
+        stem only."""
+        return cls(**{**cls.PAPER, **overrides})
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PointFusionConfig":
+        """A config from saved fields (lists become tuples); a dict from before the fill model gets the paper's
+        architecture. Unknown keys raise ValueError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"PointFusionConfig: unknown field(s) {unknown}; valid: {sorted(names)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        if "prior" not in kw:
+            kw = {**cls.PAPER, **kw}
+        return cls(**kw)
 
     def scaled(self, values) -> list[int]:
         vals = list(values)
@@ -92,16 +131,24 @@ def upsample_stride(x: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 class PointBranch(nn.Module):
-    """The 3D branch of a Fusion-Net encoder: image features at the points -> two FKAConv -> back to the grid."""
+    """The 3D branch of a Fusion-Net encoder: image features at the points -> two FKAConv -> back to the grid.
 
-    def __init__(self, channels: int, hidden: int, kernel_size: int, neighbors: int):
+    With ``depth_feature`` each point also carries its own log(depth / unit), so that FKAConv can pass metric
+    depth between neighbours (the image features at a pixel know nothing of the depth measured there).
+    """
+
+    def __init__(self, channels: int, hidden: int, kernel_size: int, neighbors: int, depth_feature: bool = False):
         super().__init__()
-        self.conv1 = FKAConv(channels, hidden, kernel_size=kernel_size, neighbors=neighbors)
+        self.depth_feature = depth_feature
+        self.conv1 = FKAConv(channels + int(depth_feature), hidden, kernel_size=kernel_size, neighbors=neighbors)
         self.conv2 = FKAConv(hidden, channels, kernel_size=kernel_size, neighbors=neighbors)
         self.act = nn.LeakyReLU(0.1, inplace=True)
 
-    def forward(self, feat: Tensor, pix: Tensor, pos: Tensor, idx: Tensor, lengths: Tensor) -> Tensor:
+    def forward(self, feat: Tensor, pix: Tensor, pos: Tensor, idx: Tensor, lengths: Tensor,
+                logz: Optional[Tensor] = None) -> Tensor:
         x = ops.gather_from_image(feat, pix)                               # [B, C, N]
+        if self.depth_feature:
+            x = torch.cat([x, logz.unsqueeze(1).to(x.dtype)], 1)           # [B, C + 1, N]
         x = self.act(self.conv1(x, pos, idx=idx, lengths=lengths, support_lengths=lengths))
         x = self.act(self.conv2(x, pos, idx=idx, lengths=lengths, support_lengths=lengths))
         return ops.scatter_to_image(x, pix, feat.shape[-2:], reduce="mean")  # [B, C, H, W], 0 where no point
@@ -117,21 +164,27 @@ class FusionNet(nn.Module):
         self.inp = conv_bn_relu(cin, c)
         self.branch_full = conv_bn_relu(c, c)
         self.branch_half = nn.Sequential(conv_bn_relu(c, c, stride=2), conv_bn_relu(c, c))
-        self.points = PointBranch(c, point_channels, cfg.kernel_size, cfg.neighbors) if cfg.use_3d_branch else None
+        self.points = (PointBranch(c, point_channels, cfg.kernel_size, cfg.neighbors, cfg.point_depth_feature)
+                       if cfg.use_3d_branch else None)
         self.fuse = conv_bn_relu(c, c)
         self.confidence = nn.Sequential(conv_bn_relu(c, c // 2), conv_bn_relu(c // 2, c // 4),
                                         nn.Conv2d(c // 4, 1, 3, 1, 1)) if cfg.use_confidence else None
         self.decoder = nn.Sequential(conv_bn_relu(c, c), nn.Conv2d(c, c, 3, 1, 1, bias=False), nn.BatchNorm2d(c))
         self.depth0 = nn.Conv2d(c, 1, 3, 1, 1)
         self.refine = nn.Sequential(conv_bn_relu(c + 1, c), nn.Conv2d(c, 1, 3, 1, 1))
+        if cfg.prior == "fill":
+            # the depth heads predict a residual on the fill: starting at zero, the untrained model is the fill
+            for head in (self.depth0, self.refine[-1]):
+                nn.init.zeros_(head.weight)
+                nn.init.zeros_(head.bias)
 
     def forward(self, x: Tensor, prev_feat: Optional[Tensor], prev_logd: Optional[Tensor], pix: Optional[Tensor],
-                pos, idx, lengths):
+                pos, idx, lengths, logz: Optional[Tensor] = None):
         x = self.inp(x)
         # encoder
         e = self.branch_full(x) + upsample_stride(self.branch_half(x), x.shape[-2:])
         if self.points is not None and pix is not None:
-            e = e + self.points(x, pix, pos, idx, lengths)
+            e = e + self.points(x, pix, pos, idx, lengths, logz)
         e = self.fuse(e) + x
         # confidence
         c = torch.sigmoid(self.confidence(e)) if self.confidence is not None else None
@@ -149,8 +202,16 @@ class FusionNet(nn.Module):
         return f, logd, c
 
 
+GUIDANCE_CHANNELS = 4
+"""Per-scale guidance of the fill model: log fill, log sparse depth (0 without a point), point mask, log(1 + distance
+to the nearest point in pixels of that scale)."""
+
+
 class PointFusion(nn.Module):
     """Point-Fusion: ``forward(rgb, points, intrinsics, *, lengths=None) -> dict(depth, confidence, multiscale)``.
+
+    ``PointFusion()`` is the fill-refining default (``prior="fill"``, see :class:`PointFusionConfig`);
+    ``PointFusion.paper()`` the paper's network.
 
     Args of forward:
         rgb: [B, 3, H, W] float in [0, 1]; any H x W (padded to a multiple of 2^(S-1) inside, cropped back).
@@ -161,35 +222,51 @@ class PointFusion(nn.Module):
     Returns:
         dict with ``depth`` [B, 1, H, W] (the points' unit, positive), ``confidence`` [B, 1, H, W] in (0, 1) (ones
         when the confidence predictor is off), ``multiscale`` list of S depth maps [B, 1, H_s, W_s] of the
-        padded grid, finest first, and ``unit`` [B] the depth unit used (median valid point depth or 1).
+        padded grid, finest first, ``unit`` [B] the depth unit used (median valid point depth or 1) and, for the
+        fill model, ``fill`` [B, 1, H, W] the dense fill the network refined (0 where a sample has no point).
     """
 
     def __init__(self, config: Optional[PointFusionConfig] = None, **overrides):
         super().__init__()
-        cfg = config or PointFusionConfig()
+        cfg = dataclasses.replace(config) if config is not None else PointFusionConfig()  # never the caller's
         for k, v in overrides.items():
             if not hasattr(cfg, k):
                 raise ValueError(f"PointFusion: unknown config option {k!r}")
             setattr(cfg, k, v)
         if not 2 <= cfg.num_fusion_nets <= 6:
             raise ValueError(f"PointFusion: num_fusion_nets must be in [2, 6], got {cfg.num_fusion_nets}")
+        if cfg.prior not in ("fill", "none"):
+            raise ValueError(f"PointFusion: prior must be 'fill' or 'none', got {cfg.prior!r}")
+        if cfg.fill_sectors not in (1, 4, 8):
+            raise ValueError(f"PointFusion: fill_sectors must be 1, 4 or 8, got {cfg.fill_sectors}")
         self.config = cfg
         chans = cfg.scaled(cfg.channels)
         pchans = cfg.scaled(cfg.point_channels)
         stem = max(8, int(round(cfg.stem_channels * cfg.width)))
-        self.stem_sparse = nn.Sequential(conv_bn_relu(2, stem // 2), conv_bn_relu(stem // 2, stem // 2))
-        self.stem_rgbd = nn.Sequential(conv_bn_relu(5, stem // 2), conv_bn_relu(stem // 2, stem // 2))
+        sparse_ch = GUIDANCE_CHANNELS if self.uses_fill else 2
+        self.stem_sparse = nn.Sequential(conv_bn_relu(sparse_ch, stem // 2), conv_bn_relu(stem // 2, stem // 2))
+        self.stem_rgbd = nn.Sequential(conv_bn_relu(3 + sparse_ch, stem // 2), conv_bn_relu(stem // 2, stem // 2))
         self.pyramid = nn.ModuleList()
         cin = stem
         for s, c in enumerate(chans):
             self.pyramid.append(conv_bn_relu(cin, c, stride=1 if s == 0 else 2))
             cin = c
         self.nets = nn.ModuleList()
+        guide = GUIDANCE_CHANNELS if self.uses_fill and cfg.guidance else 0
         for s in range(cfg.num_fusion_nets):
             first = s == cfg.num_fusion_nets - 1
-            extra = 0 if first else chans[s + 1] + 1
+            extra = (0 if first else chans[s + 1] + 1) + guide
             self.nets.append(FusionNet(chans[s] + extra, chans[s], pchans[s], cfg, first))
         self.feat_proj = nn.ModuleList(nn.Conv2d(chans[s + 1], chans[s], 1) for s in range(cfg.num_fusion_nets - 1))
+
+    @classmethod
+    def paper(cls, **overrides) -> "PointFusion":
+        """The paper's architecture (:meth:`PointFusionConfig.paper`)."""
+        return cls(PointFusionConfig.paper(**overrides))
+
+    @property
+    def uses_fill(self) -> bool:
+        return self.config.prior == "fill"
 
     @property
     def stride(self) -> int:
@@ -205,18 +282,26 @@ class PointFusion(nn.Module):
         Hp, Wp = math.ceil(H / st) * st, math.ceil(W / st) * st
         rgb_p = F.pad(rgb, (0, Wp - W, 0, Hp - H), mode="replicate")
         sizes = [(Hp // 2**s, Wp // 2**s) for s in range(self.config.num_fusion_nets)]
+        u = unit.view(B, 1)
 
-        # per-scale projections of the (compacted, valid) points
-        pix = []
+        # per-scale projections of the (compacted, valid) points; the fill model's guidance per scale
+        projs = []
         for s, size in enumerate(sizes):
             K_s = ops.scale_intrinsics(intrinsics, (Hp, Wp), size, mode="stride") if s else intrinsics
-            pix.append(ops.project_points(pts, K_s, size, lengths=lengths).pix)
-        proj0 = ops.project_points(pts, intrinsics, (Hp, Wp), lengths=lengths)
-        sparse, mask = ops.sparse_depth(proj0.pix, proj0.depth / unit.view(B, 1), (Hp, Wp))
-        sparse_in = torch.cat([sparse, mask.to(sparse.dtype)], 1)
+            projs.append(ops.project_points(pts, K_s, size, lengths=lengths))
+        if self.uses_fill:
+            guides, logfill = zip(*(self._guidance(p, size, lengths, u) for p, size in zip(projs, sizes)))
+            sparse_in = guides[0]
+        else:
+            guides, logfill = [None] * len(sizes), [None] * len(sizes)
+            sparse, mask = ops.sparse_depth(projs[0].pix, projs[0].depth / u, (Hp, Wp))
+            sparse_in = torch.cat([sparse, mask.to(sparse.dtype)], 1)
 
-        # FKAConv coordinates: centred and in the unit sphere per sample; one kNN shared by every layer
-        pos, idx = self._point_geometry(pts, lengths)
+        # the 3D branch: at most max_points_3d points, centred and in the unit sphere per sample; one kNN
+        sub, sub_lengths = self._subset_3d(lengths, pts.shape[1])
+        pts3 = pts if sub is None else torch.gather(pts, 1, sub.unsqueeze(-1).expand(-1, -1, 3))
+        pos, idx = self._point_geometry(pts3, sub_lengths)
+        logz = torch.log((pts3[..., 2] / u).clamp_min(1e-6)) if self.config.point_depth_feature else None
 
         x = torch.cat([self.stem_sparse(sparse_in), self.stem_rgbd(torch.cat([rgb_p, sparse_in], 1))], 1)
         feats = []
@@ -226,25 +311,59 @@ class PointFusion(nn.Module):
         multiscale, conf = [None] * len(sizes), None
         prev_f = prev_logd = None
         for s in reversed(range(len(sizes))):
-            inp = feats[s]
+            inp = [feats[s]]
             if prev_f is not None:
                 prev_f = upsample_stride(prev_f, sizes[s])
                 prev_logd = upsample_stride(prev_logd, sizes[s])
-                inp = torch.cat([inp, prev_f, prev_logd], 1)
+                inp += [prev_f, prev_logd]
                 prev_f_proj = self.feat_proj[s](prev_f)
             else:
                 prev_f_proj = None
-            f, logd, c = self.nets[s](inp, prev_f_proj, prev_logd, pix[s] if pts.shape[1] else None, pos, idx,
-                                      lengths)
-            logd = logd.clamp(-self.config.max_log_depth, self.config.max_log_depth)
-            multiscale[s] = torch.exp(logd.float()) * unit.view(B, 1, 1, 1)
-            prev_f, prev_logd = f, logd
+            if self.uses_fill and self.config.guidance:
+                inp.append(guides[s].to(feats[s].dtype))
+            pix = projs[s].pix if sub is None else torch.gather(projs[s].pix, 1, sub)
+            # logd is log(depth / unit) for the paper's network, the residual on log(fill / unit) for the fill model
+            f, logd, c = self.nets[s](torch.cat(inp, 1), prev_f_proj, prev_logd, pix if pts.shape[1] else None,
+                                      pos, idx, sub_lengths, logz)
+            out = logd if logfill[s] is None else logfill[s] + logd.float()
+            out = out.clamp(-self.config.max_log_depth, self.config.max_log_depth)
+            multiscale[s] = torch.exp(out.float()) * unit.view(B, 1, 1, 1)
+            prev_f, prev_logd = f, (out if logfill[s] is None else logd)
             conf = c
         depth = multiscale[0][..., :H, :W]
         confidence = conf[..., :H, :W].float() if conf is not None else torch.ones_like(depth)
-        return {"depth": depth, "confidence": confidence, "multiscale": multiscale, "unit": unit}
+        result = {"depth": depth, "confidence": confidence, "multiscale": multiscale, "unit": unit}
+        if self.uses_fill:
+            has = (lengths > 0).view(B, 1, 1, 1)
+            result["fill"] = torch.where(has, torch.exp(logfill[0][..., :H, :W]) * unit.view(B, 1, 1, 1), 0.0)
+        return result
 
     # ---- point handling ---------------------------------------------------------------------------------------
+    def _guidance(self, proj, size, lengths: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """The fill model's inputs at one scale: ([B, 4, h, w] guidance, [B, 1, h, w] log(fill / unit)), float32.
+
+        Without a point the fill is the unit (log 0) and the distance channel is that of the farthest pixel."""
+        z = proj.depth.float() / u
+        fill = ops.densify_uv(proj.uv.float(), z, size, lengths=lengths, sectors=self.config.fill_sectors)
+        has = fill.distance.isfinite()
+        logfill = torch.where(has, torch.log(fill.depth.clamp_min(1e-6)), 0.0)
+        far = math.log1p(math.hypot(*size))
+        logdist = torch.where(has, torch.log1p(fill.distance.clamp(max=1e6)), far)
+        sparse, mask = ops.sparse_depth(proj.pix, z, size)
+        logsparse = torch.where(mask, torch.log(sparse.clamp_min(1e-6)), 0.0)
+        return torch.cat([logfill, logsparse, mask.float(), logdist], 1), logfill
+
+    def _subset_3d(self, lengths: Tensor, N: int):
+        """Indices [B, M] of an evenly spread subset of each sample's valid points for the 3D branch, and its
+        lengths; (None, lengths) when every point fits."""
+        cap = self.config.max_points_3d
+        if cap <= 0 or N <= cap:
+            return None, lengths
+        j = torch.arange(cap, device=lengths.device).view(1, cap)
+        n = lengths.view(-1, 1)
+        sub = torch.where(n > cap, (j * n) // cap, j).clamp(max=N - 1)     # stride n / cap through the valid points
+        return sub, lengths.clamp(max=cap)
+
     def _prepare_points(self, points: Tensor, K: Tensor, size, lengths: Optional[Tensor]):
         """Projects at full resolution, compacts the points that land in the image to the front (fixed N), and
         computes the depth unit (median valid depth, 1 without points)."""

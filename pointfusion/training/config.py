@@ -36,6 +36,9 @@ class DataConfig:
             sample (the generator is procedural, so data never repeats).
         points_min, points_max: range of the number of input points per sample (drawn log-uniformly in
             ``[max(points_min, 1), points_max]``, so few-point cases are common).
+        points_focus, points_focus_fraction: with probability ``points_focus_fraction`` the count is drawn
+            log-uniformly in ``points_focus`` = (lo, hi) instead (the counts users have most often: SfM, SLAM and
+            AR give hundreds to a few thousand points).
         zero_points_fraction: share of samples with no point at all (monocular depth).
         patterns: point pattern -> weight; names of :data:`pointfusion.training.data.PATTERNS`.
         augment: the paper's augmentation (rotation, flip, window drop, colour jitter) on training samples.
@@ -54,6 +57,8 @@ class DataConfig:
     train_scenes: int = 0
     points_min: int = 0
     points_max: int = 1000
+    points_focus: Tuple[int, int] = (100, 2000)
+    points_focus_fraction: float = 0.0
     zero_points_fraction: float = 0.05
     patterns: Dict[str, float] = field(default_factory=lambda: {"uniform": 0.4, "sfm": 0.4, "lidar": 0.2})
     augment: bool = True
@@ -76,6 +81,12 @@ class OptimConfig:
         lr_decay: factor applied every ``lr_decay_every`` epochs, the first time at epoch ``lr_decay_start``
             (0-based): epochs 0-9 use ``lr``, 10-14 ``0.94 lr``, 15-19 ``0.94^2 lr``...
         grad_clip: clip the global gradient norm to this (0: no clipping).
+        schedule: ``"paper"`` (the step decay above, per epoch) or ``"cosine"``: linear warm-up over
+            ``warmup_samples``, then cosine from ``lr`` down to ``min_lr_ratio x lr`` at ``horizon_samples`` (made
+            for short budgets). The cosine starts at sample ``schedule_start`` (a warm restart when a run is
+            resumed with a new horizon); it is a function of the samples seen, so a resumed run continues it.
+        warmup_samples, horizon_samples, min_lr_ratio, schedule_start: the cosine schedule's settings
+            (``horizon_samples`` 0: the run's length, ``epochs x epoch_samples`` or ``max_steps`` batches).
     """
 
     lr: float = 1.2e-4
@@ -86,6 +97,11 @@ class OptimConfig:
     lr_decay_every: int = 5
     lr_decay_start: int = 10
     grad_clip: float = 0.0
+    schedule: str = "paper"
+    warmup_samples: int = 2000
+    horizon_samples: int = 0
+    min_lr_ratio: float = 0.05
+    schedule_start: int = 0
 
 
 @dataclass
@@ -96,12 +112,14 @@ class LossConfig:
         gammas: per-scale weights, finest first; empty: the paper's (1, 0.75, 0.5, 0.25, 0.125), halved further for
             a sixth scale and cut for fewer.
         alpha, lam, mu: log offset, gradient-term and normal-term weights (0.5, 1, 1 as Hu et al.).
+        l1: weight of the log-L1 term (:func:`pointfusion.losses.log_l1_loss`) beside the Hu loss (0: the paper).
     """
 
     gammas: Tuple[float, ...] = ()
     alpha: float = 0.5
     lam: float = 1.0
     mu: float = 1.0
+    l1: float = 0.0
 
 
 @dataclass
@@ -181,7 +199,8 @@ class TrainConfig:
 RUN_LENGTH_KEYS = ("output_dir", "epochs", "max_steps", "max_minutes", "progress", "tensorboard", "log_every",
                    "device", "validate", "find_unused_parameters", "data.num_workers", "data.val_samples",
                    "data.val_points", "data.val_pattern", "checkpoint.every_steps", "checkpoint.keep_last",
-                   "checkpoint.shard_mib", "checkpoint.weights_dtype", "checkpoint.training_state")
+                   "checkpoint.shard_mib", "checkpoint.weights_dtype", "checkpoint.training_state",
+                   "optim.horizon_samples", "optim.schedule_start")
 """Keys that may differ between a run and its ``--resume`` without changing the trained weights (run length,
 logging, validation, checkpoint format)."""
 
@@ -403,6 +422,15 @@ def _check_config(cfg: TrainConfig, source: str = "config") -> None:
     need(o.lr_decay_every >= 1, "optim.lr_decay_every", ">= 1", o.lr_decay_every)
     need(o.lr_decay_start >= 0, "optim.lr_decay_start", ">= 0", o.lr_decay_start)
     need(o.grad_clip >= 0, "optim.grad_clip", ">= 0", o.grad_clip)
+    need(o.schedule in ("paper", "cosine"), "optim.schedule", "'paper' or 'cosine'", o.schedule)
+    need(o.warmup_samples >= 0, "optim.warmup_samples", ">= 0", o.warmup_samples)
+    need(o.horizon_samples >= 0, "optim.horizon_samples", ">= 0", o.horizon_samples)
+    need(0 <= o.min_lr_ratio <= 1, "optim.min_lr_ratio", "in [0, 1]", o.min_lr_ratio)
+    need(o.schedule_start >= 0, "optim.schedule_start", ">= 0", o.schedule_start)
+    need(cfg.loss.l1 >= 0, "loss.l1", ">= 0", cfg.loss.l1)
+    need(1 <= d.points_focus[0] <= d.points_focus[1], "data.points_focus", "(lo, hi) with 1 <= lo <= hi",
+         d.points_focus)
+    need(0 <= d.points_focus_fraction <= 1, "data.points_focus_fraction", "in [0, 1]", d.points_focus_fraction)
     need(cfg.loss.alpha > 0, "loss.alpha", "> 0", cfg.loss.alpha)
     need(c.every_steps >= 0, "checkpoint.every_steps", ">= 0", c.every_steps)
     need(c.keep_last >= 0, "checkpoint.keep_last", ">= 0", c.keep_last)

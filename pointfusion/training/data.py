@@ -7,7 +7,8 @@ with any number of DataLoader workers, and distributed ranks take disjoint, stri
 (:class:`StreamBatchSampler`, the DistributedSampler equivalent for a stream).
 
 Point counts: 0 with probability ``zero_points_fraction``, otherwise log-uniform in ``[max(points_min, 1),
-points_max]`` (so 2-32 points are about as common as 100-1000); the pattern is drawn by the ``patterns`` weights.
+points_max]`` (so 2-32 points are about as common as 100-1000), or with probability ``points_focus_fraction``
+log-uniform in ``points_focus``; the pattern is drawn by the ``patterns`` weights.
 Points are sampled from the (augmented) sensor-like depth, which is also the supervision (0 = hole, masked).
 """
 from __future__ import annotations
@@ -155,6 +156,10 @@ class SyntheticTrainingStream(torch.utils.data.Dataset):
             n = 0
         else:
             v = float(torch.rand(1, generator=generator, dtype=torch.float64))
+            if c.points_focus_fraction > 0:  # (drawn only then, so that older configs keep their stream)
+                f = float(torch.rand(1, generator=generator, dtype=torch.float64))
+                if f < c.points_focus_fraction:
+                    lo, hi = c.points_focus
             n = min(hi, int(math.exp(math.log(lo) + v * (math.log(hi + 1) - math.log(lo)))))
         k = int(torch.multinomial(self._pattern_weights, 1, generator=generator))
         return n, self._pattern_names[k]

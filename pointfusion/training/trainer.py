@@ -48,7 +48,7 @@ from .. import checkpoint as ckpt
 from .config import RUN_LENGTH_KEYS, TrainConfig, config_diff, config_from_dict, config_to_dict
 from .data import StreamBatchSampler, SyntheticFrames, SyntheticTrainingStream, collate, draw_points, mix_seed
 
-__all__ = ["Trainer", "PaperLRDecay", "paper_lr", "build_model", "DistInfo"]
+__all__ = ["Trainer", "PaperLRDecay", "CosineLR", "paper_lr", "build_model", "DistInfo"]
 
 
 # ---- learning-rate schedule --------------------------------------------------------------------------------------
@@ -68,6 +68,27 @@ class PaperLRDecay:
         return self.decay ** ((epoch - self.start) // self.every + 1)
 
 
+class CosineLR:
+    """LR factor after ``samples`` training samples: linear warm-up, then cosine down to ``min_ratio``.
+
+    ``factor = (t + 1) / warmup`` for ``t = samples - start < warmup``, then ``min_ratio + (1 - min_ratio) (1 +
+    cos(pi p)) / 2`` with ``p = (t - warmup) / (horizon - warmup)`` clamped to [0, 1]; before ``start`` the
+    factor is 1 (a run resumed with a new ``start`` restarts the cycle there).
+    """
+
+    def __init__(self, warmup: int, horizon: int, min_ratio: float, start: int = 0):
+        self.warmup, self.horizon, self.min_ratio, self.start = int(warmup), int(horizon), float(min_ratio), int(start)
+
+    def __call__(self, samples: int) -> float:
+        t = samples - self.start
+        if t < 0:
+            return 1.0
+        if t < self.warmup:
+            return (t + 1) / self.warmup
+        p = min(1.0, max(0.0, (t - self.warmup) / max(1, self.horizon - self.warmup)))
+        return self.min_ratio + (1 - self.min_ratio) * 0.5 * (1 + math.cos(math.pi * p))
+
+
 def paper_lr(epoch: int, base: float = 1.2e-4, decay: float = 0.94, every: int = 5, start: int = 10) -> float:
     """The learning rate of (0-based) ``epoch`` under :class:`PaperLRDecay`."""
     return base * PaperLRDecay(decay, every, start)(epoch)
@@ -75,15 +96,20 @@ def paper_lr(epoch: int, base: float = 1.2e-4, decay: float = 0.94, every: int =
 
 # ---- model ---------------------------------------------------------------------------------------------------------
 def build_model(model_cfg: Dict[str, Any]) -> nn.Module:
-    """A :class:`pointfusion.models.PointFusion` from a dict of :class:`PointFusionConfig` fields."""
+    """A :class:`pointfusion.models.PointFusion` from a dict of :class:`PointFusionConfig` fields (a saved dict
+    without ``prior``, from before the fill model, builds the paper's network; ``{"preset": "paper"}`` asks for it
+    explicitly, other keys overriding)."""
     from ..models import PointFusion, PointFusionConfig
 
-    names = {f.name for f in dataclasses.fields(PointFusionConfig)}
-    unknown = sorted(set(model_cfg) - names)
-    if unknown:
-        raise ValueError(f"model: unknown PointFusionConfig field(s) {unknown}; valid: {sorted(names)}")
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in model_cfg.items()}
-    return PointFusion(PointFusionConfig(**kw))
+    d = dict(model_cfg)
+    preset = d.pop("preset", None)
+    if preset not in (None, "paper", "default"):
+        raise ValueError(f"model.preset must be 'paper' or 'default', got {preset!r}")
+    if preset == "paper":
+        d = {**PointFusionConfig.PAPER, **d}
+    elif "prior" not in d:
+        d["prior"] = PointFusionConfig.prior  # a new run without a preset: the default (fill) model
+    return PointFusion(PointFusionConfig.from_dict(d))
 
 
 def model_config_dict(model: nn.Module, fallback: Dict[str, Any]) -> Dict[str, Any]:
@@ -243,6 +269,10 @@ class Trainer:
                                           weight_decay=o.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, PaperLRDecay(o.lr_decay, o.lr_decay_every, o.lr_decay_start))
+        self.cosine = None
+        if o.schedule == "cosine":
+            horizon = o.horizon_samples or self.total_steps * self.global_batch
+            self.cosine = CosineLR(o.warmup_samples, horizon, o.min_lr_ratio, o.schedule_start)
         self.amp = config.amp == "bf16" or (config.amp == "auto" and self.device.type == "cuda")
         self.step = 0
         self.samples_seen = 0
@@ -331,7 +361,8 @@ class Trainer:
         H0, W0 = preds[0].shape[-2:]
         gt = F.pad(depth, (0, W0 - depth.shape[-1], 0, H0 - depth.shape[-2]))
         lc = self.cfg.loss
-        return multiscale_loss(preds, gt, gammas=self._gammas(len(preds)), alpha=lc.alpha, lam=lc.lam, mu=lc.mu)
+        return multiscale_loss(preds, gt, gammas=self._gammas(len(preds)), alpha=lc.alpha, lam=lc.lam, mu=lc.mu,
+                               l1=lc.l1)
 
     def train_step(self, batch: Dict[str, Tensor]) -> Tensor:
         """Forward, backward and optimizer step on one batch; returns the (detached) loss."""
@@ -340,6 +371,9 @@ class Trainer:
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
             out = self.ddp(b["rgb"], b["points"], b["intrinsics"], lengths=b["lengths"])
         loss = self.loss(out, b["depth"])
+        if self.cosine is not None:  # a function of the samples seen, so a resumed run continues it
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.cfg.optim.lr * self.cosine(self.samples_seen)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.optim.grad_clip > 0:
