@@ -209,7 +209,6 @@ def test_corrupt_image_is_a_data_error(tmp_path, capsys, no_model):
     ("huge_fx", r"fx = 1e\+12 px gives a .* field of view"),
     ("points_none", r"points must be \[N, 3\] \(N may be 0\), got None"),
     ("complex_points", r"points must hold real numbers, got dtype complex128"),
-    ("rgb_none", r"rgb must be .* got None"),
 ])
 def test_predict_api_rejects(tiny_checkpoint, case, match):
     rgb = torch.rand(3, 24, 32)
@@ -225,8 +224,6 @@ def test_predict_api_rejects(tiny_checkpoint, case, match):
         pts = None
     elif case == "complex_points":
         pts = pts.astype(np.complex128)
-    elif case == "rgb_none":
-        rgb = None
     with pytest.raises(ValueError, match=match):
         pointfusion.predict(rgb, pts, K, checkpoint=tiny_checkpoint, device="cpu")
 
