@@ -11,6 +11,17 @@ def small(**kw):
     return PointFusion(PointFusionConfig(width=0.25, **kw))
 
 
+def perturb_depth_heads(model, scale=1e-2):
+    """The fill model's depth heads start at zero, which blocks every gradient behind them in the first step;
+    tests of gradient flow give them small random weights (as after a first optimizer step)."""
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for net in model.nets:
+            for head in (net.depth0, net.refine[-1]):
+                head.weight.copy_(torch.randn(head.weight.shape, generator=g) * scale)
+    return model
+
+
 def camera(B, H, W, f=None):
     f = f or 0.8 * W
     K = torch.tensor([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1.0]])
@@ -71,9 +82,11 @@ def test_scale_equivariance():
     torch.testing.assert_close(d10, d1 * 10, rtol=1e-4, atol=1e-4)  # only float rounding differs
 
 
-def test_gradients_reach_every_parameter():
+@pytest.mark.parametrize("preset", ["fill", "paper"])
+def test_gradients_reach_every_parameter(preset):
     torch.manual_seed(0)
-    model = small().train()
+    model = perturb_depth_heads(small()) if preset == "fill" else PointFusion.paper(width=0.25)
+    model.train()
     H, W = 32, 32
     K = camera(2, H, W)
     out = model(torch.rand(2, 3, H, W), points_in_view(2, 40, K, H, W), K)
@@ -125,9 +138,11 @@ def test_bf16_autocast_cpu():
     assert out["depth"].dtype == torch.float32 and torch.isfinite(out["depth"]).all()
 
 
-def test_small_model_fits_one_synthetic_sample():
+@pytest.mark.parametrize("preset,ratio", [("paper", 0.75), ("fill", 0.9)])
+def test_small_model_fits_one_synthetic_sample(preset, ratio):
     # the learning test: 60 Adam steps of the small variant on one 32 x 48 synthetic frame with 48 points bring the
-    # depth RMSE to below 0.75 of its start (seen: 1.50 m -> 0.93 m on the 2-core CPU)
+    # depth RMSE to below `ratio` of its start (paper: seen 1.50 m -> 0.93 m on the 2-core CPU; the fill model
+    # starts at the dense fill of the points, already far better, and must still improve on it)
     from pointfusion.data import SyntheticScenes, uniform_points
     from pointfusion.losses import multiscale_loss
 
@@ -135,7 +150,7 @@ def test_small_model_fits_one_synthetic_sample():
     frame = SyntheticScenes("indoor", (32, 48)).render([7])
     rgb, gt, K = frame["rgb"], frame["depth_exact"], frame["intrinsics"]
     pts, lengths = uniform_points(gt, K, 48, generator=torch.Generator().manual_seed(0))
-    model = small().train()
+    model = (small() if preset == "fill" else PointFusion.paper(width=0.25)).train()
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     valid = gt > 0
     rmse = []
@@ -164,7 +179,7 @@ def test_compile_fullgraph():
 def test_cuda_matches_cpu_forward_and_backward(N):
     """The whole model on CUDA (our CUDA kernels + cuDNN) against the CPU: outputs and every parameter gradient."""
     torch.manual_seed(0)
-    cpu = small().train()
+    cpu = perturb_depth_heads(small()).train()
     gpu = small().train().cuda()
     gpu.load_state_dict(cpu.state_dict())
     H, W = 48, 64
@@ -203,3 +218,76 @@ def test_compile_fullgraph_bf16_autocast_cuda():
         eager = model(rgb, pts, K)["depth"]
         compiled = torch.compile(model, fullgraph=True, backend="aot_eager")(rgb, pts, K)["depth"]
     torch.testing.assert_close(compiled, eager, rtol=2e-2, atol=2e-2)
+
+
+# ---- the fill model and the paper preset ---------------------------------------------------------------------
+def test_untrained_fill_model_is_the_fill():
+    """Zero-initialised residual heads: before training the model's depth is exactly its dense fill (and the fill
+    is the op's, at the padded grid, cropped)."""
+    from pointfusion import ops
+
+    torch.manual_seed(0)
+    model = small().eval()
+    H, W = 37, 53
+    K = camera(2, H, W)
+    pts = points_in_view(2, 60, K, H, W)
+    lengths = torch.tensor([60, 9])
+    out = model(torch.rand(2, 3, H, W), pts, K, lengths=lengths)
+    torch.testing.assert_close(out["depth"], out["fill"], rtol=1e-5, atol=0)
+    fill = ops.densify(pts, K, (48, 64), lengths=lengths, sectors=model.config.fill_sectors).depth[..., :H, :W]
+    torch.testing.assert_close(out["fill"], fill, rtol=1e-5, atol=1e-6)
+    for d in out["multiscale"]:
+        assert torch.isfinite(d).all() and (d > 0).all()
+
+
+def test_paper_preset():
+    paper = PointFusion.paper(width=0.25)
+    assert paper.config.prior == "none" and not paper.config.guidance and not paper.config.point_depth_feature
+    assert PointFusionConfig.paper(width=0.5).width == 0.5
+    # the paper's network keeps its parameter count; the fill model adds the guidance inputs (a few thousand)
+    n_paper = sum(p.numel() for p in PointFusion.paper().parameters())
+    n_fill = sum(p.numel() for p in PointFusion().parameters())
+    assert 0.9 * 8.7e6 <= n_paper <= n_fill <= 1.1 * 8.7e6, (n_paper, n_fill)
+    K = camera(1, 32, 32)
+    out = paper.eval()(torch.rand(1, 3, 32, 32), points_in_view(1, 10, K, 32, 32), K)
+    assert "fill" not in out and torch.isfinite(out["depth"]).all()
+
+
+def test_config_from_dict_before_the_fill_model_is_the_paper():
+    old = {k: v for k, v in PointFusionConfig(width=0.25).__dict__.items()
+           if k not in PointFusionConfig.PAPER}
+    cfg = PointFusionConfig.from_dict(old)
+    assert cfg.prior == "none" and cfg.width == 0.25
+    assert PointFusionConfig.from_dict({"prior": "fill", "channels": [8, 8, 8, 8, 8]}).channels == (8,) * 5
+    with pytest.raises(ValueError, match="unknown field"):
+        PointFusionConfig.from_dict({"nope": 1})
+    with pytest.raises(ValueError, match="prior must be"):
+        PointFusion(prior="linear")
+
+
+def test_constructor_leaves_the_callers_config_alone():
+    cfg = PointFusionConfig(width=0.25)
+    PointFusion(cfg, use_confidence=False)
+    assert cfg.use_confidence
+
+
+@pytest.mark.parametrize("N", [20000, 100000])
+def test_dense_inputs(N):
+    """A full LiDAR scan / AR depth map: the fill uses every point, the 3D branch an evenly spread subset of
+    max_points_3d; the output stays finite and within the range of the points."""
+    torch.manual_seed(0)
+    model = small().eval()
+    H, W = 48, 64
+    K = camera(1, H, W)
+    pts = points_in_view(1, N, K, H, W, depth=(2.0, 4.0))
+    with torch.no_grad():
+        out = model(torch.rand(1, 3, H, W), pts, K)
+    d = out["depth"]
+    assert torch.isfinite(d).all() and d.min() >= 2.0 * (1 - 1e-4) and d.max() <= 4.0 * (1 + 1e-4)
+
+
+def test_subset_for_the_3d_branch():
+    model = small(max_points_3d=4)
+    sub, n = model._subset_3d(torch.tensor([10, 3, 4]), 10)
+    assert sub.tolist() == [[0, 2, 5, 7], [0, 1, 2, 3], [0, 1, 2, 3]] and n.tolist() == [4, 3, 4]
+    assert model._subset_3d(torch.tensor([3]), 4) == (None, model._subset_3d(torch.tensor([3]), 4)[1])

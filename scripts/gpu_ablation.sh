@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# One GPU call of the equal-budget ablation (issue 12): build, the densify CUDA tests and benchmark, then every
+# variant below trained at the same time on the one GPU (same config, data stream and seed; each its own process,
+# so each sees the same share of the card), each evaluated on the carried real frames (.gpu_data/tum_fr1_rpy, the
+# main real validation set) and the synthetic test split. The winner (lowest mean RMSE on tum_fr1_rpy) comes back
+# as float32 shards; everything else as logs.tar.gz.
+# Usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON_SAMPLES [VARIANTS]   (VARIANTS: names below, comma-separated)
+set -uo pipefail
+OUT=${1:?usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON [VARIANTS]}
+MIN=${2:?minutes}
+HOR=${3:?horizon samples}
+VARIANTS=${4:-paper,fill,fill_noguide,fill_nol1}
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+export PYTHONUNBUFFERED=1
+L=/tmp/abl
+rm -rf $L && mkdir -p $L
+step() { echo "== $(date +%T) $*" | tee -a $L/steps.log; }
+finish() { tar -czf "$OUT/logs.tar.gz" -C $L --exclude='*.pt' . ; ls -la "$OUT"; }
+
+declare -A V
+V[paper]="--set model.preset=paper --set optim.schedule=paper --set optim.lr=1.2e-4 --set loss.l1=0 --set data.points_focus_fraction=0 --set data.points_max=1000 --set optim.grad_clip=0"
+V[fill]=""
+V[fill_noguide]="--set model.guidance=false --set model.point_depth_feature=false"
+V[fill_nol1]="--set loss.l1=0"
+V[fill_s8]="--set model.fill_sectors=8"
+V[fill_lr2]="--set optim.lr=2e-3"
+
+if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info()['backends'])" 2> /dev/null; then
+  step build
+  "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; finish; exit 1; }
+fi
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
+step "densify CUDA tests"
+timeout 150 "$PY" -m pytest -q -x -m cuda tests/test_densify.py > $L/test_densify.log 2>&1
+tail -4 $L/test_densify.log
+step "bench_densify"
+timeout 90 "$PY" benchmarks/bench_densify.py --device cuda --out $L > $L/bench_densify.log 2>&1 || echo "bench_densify failed"
+tail -25 $L/bench_densify.log
+
+step "train ${VARIANTS} for $MIN min each, concurrently"
+IFS=, read -ra NAMES <<< "$VARIANTS"
+for n in "${NAMES[@]}"; do
+  # shellcheck disable=SC2086
+  "$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/$n --max-minutes "$MIN" \
+    --set optim.horizon_samples="$HOR" ${V[$n]} > $L/$n.train.log 2>&1 &
+done
+wait
+for n in "${NAMES[@]}"; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done
+
+step "eval"
+S=.gpu_data
+EV_TUM=(--data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --counts 32,200,500 --patterns uniform,sfm)
+EV_SYN=(--data synthetic --samples 16 --counts 0,2,32,200,500,1000 --patterns uniform,sfm)
+"$PY" -m pointfusion eval --no-model "${EV_TUM[@]}" --out $L/eval/tum/baselines > $L/eval_tum_baselines.log 2>&1 &
+"$PY" -m pointfusion eval --no-model "${EV_SYN[@]}" --out $L/eval/syn/baselines > $L/eval_syn_baselines.log 2>&1 &
+for n in "${NAMES[@]}"; do
+  ( "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device cuda "${EV_TUM[@]}" --out $L/eval/tum/$n \
+      > $L/eval_tum_$n.log 2>&1
+    "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device cuda "${EV_SYN[@]}" --out $L/eval/syn/$n \
+      > $L/eval_syn_$n.log 2>&1 ) &
+done
+wait
+for set in tum syn; do
+  args=(); for n in "${NAMES[@]}"; do args+=("$n=$L/eval/$set/$n/results.json"); done
+  "$PY" scripts/merge_eval.py --out $L/eval/$set "${args[@]}" "baselines=$L/eval/$set/baselines/results.json" \
+    && sed -n '1,200p' $L/eval/$set/results.md | grep -A12 "RMSE"
+done
+best=$("$PY" - "$L" "${NAMES[@]}" <<'PYEOF'
+import json, sys
+L, names = sys.argv[1], sys.argv[2:]
+r = json.load(open(f"{L}/eval/tum/results.json"))
+def score(m):
+    v = [r["metrics"][p][m][c]["rmse"] for p in r["patterns"] for c in ("32", "200", "500")]
+    return sum(v) / len(v) if all(x is not None for x in v) else float("inf")
+s = {n: score(n) for n in names if n in r["methods"]}
+print(" ".join(f"{n}={v:.4f}" for n, v in s.items()), file=sys.stderr)
+print(min(s, key=s.get))
+PYEOF
+)
+step "winner on tum_fr1_rpy: $best"
+ck=$(ls -d $L/$best/checkpoints/step_* 2> /dev/null | tail -1)
+[ -n "$ck" ] && cp "$ck"/model*.pt "$ck"/model.index.json "$ck"/config.json "$OUT"/ && echo "$best $ck" > "$OUT/winner.txt"
+finish
