@@ -49,7 +49,7 @@ wait
 for n in "${NAMES[@]}"; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done
 
 step "eval"
-S=.gpu_data
+S=${DATA:-.gpu_data}
 EV_TUM=(--data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --counts 32,200,500 --patterns uniform,sfm)
 EV_SYN=(--data synthetic --samples 16 --counts 0,2,32,200,500,1000 --patterns uniform,sfm)
 "$PY" -m pointfusion eval --no-model "${EV_TUM[@]}" --out $L/eval/tum/baselines > $L/eval_tum_baselines.log 2>&1 &
