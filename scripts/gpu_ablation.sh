@@ -43,7 +43,7 @@ IFS=, read -ra NAMES <<< "$VARIANTS"
 for n in "${NAMES[@]}"; do
   # shellcheck disable=SC2086
   "$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/$n --max-minutes "$MIN" \
-    --set optim.horizon_samples="$HOR" ${V[$n]} > $L/$n.train.log 2>&1 &
+    --set optim.horizon_samples="$HOR" --set checkpoint.training_state=true ${V[$n]} > $L/$n.train.log 2>&1 &
 done
 wait
 for n in "${NAMES[@]}"; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done

@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# The GPU call after the ablation (issue 12): continue the default model from RESUME (a checkpoint folder: on a
+# machine still warm from scripts/gpu_ablation.sh, /tmp/abl/<winner>/checkpoints/step_*, with Adam's state), train
+# the small model from scratch beside it, then evaluate both on every carried real set and the synthetic test split
+# (baselines included), and time the default model (bench_model.py latency). Back: the default model's float32
+# shards and logs.tar.gz (the small checkpoint, eval results, logs).
+# Usage: scripts/gpu_final.sh OUTDIR MINUTES RESUME HORIZON_SAMPLES SCHEDULE_START   (env DATA: carried frames)
+set -uo pipefail
+OUT=${1:?usage}; MIN=${2:?minutes}; RESUME=${3:?resume checkpoint}; HOR=${4:?horizon}; START=${5:?schedule start}
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+export PYTHONUNBUFFERED=1
+L=/tmp/final
+rm -rf $L && mkdir -p $L
+S=${DATA:-.gpu_data}
+step() { echo "== $(date +%T) $*" | tee -a $L/steps.log; }
+if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info()['backends'])" 2> /dev/null; then
+  step build
+  "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; exit 1; }
+fi
+step "train: default from $RESUME, small from scratch, $MIN min"
+"$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/default --resume "$RESUME" --max-minutes "$MIN" \
+  --set optim.horizon_samples="$HOR" --set optim.schedule_start="$START" > $L/default.train.log 2>&1 &
+"$PY" -m pointfusion train --config configs/small.toml --output-dir $L/small --max-minutes "$MIN" \
+  --set data.render_device=train --set data.num_workers=0 --set data.image_size=228,304 --set batch_size=32 \
+  --set data.shadows=true --set optim.horizon_samples="$HOR" --set validate=false --set progress=false \
+  --set tensorboard=false --set checkpoint.keep_last=1 > $L/small.train.log 2>&1 &
+wait
+for n in default small; do echo "-- $n"; tail -3 $L/$n.train.log; done
+
+step "eval (every set in parallel; baselines once per set)"
+declare -A SETS
+SETS[tum_fr1_rpy]="--data rgbd:$S/tum_fr1_rpy --depth-scale 5000"
+SETS[tum_fr2_desk]="--data rgbd:$S/slambook2_rgbd/ch7 --rgb-glob [0-9].png --depth-glob *_depth.png --depth-scale 5000 --intrinsics 520.9,521.0,325.1,249.7"
+SETS[nyulike]="--data rgbd:$S/slambook2_rgbd/ch5_rgbd --depth-scale 1000 --intrinsics 518.0,519.0,325.5,253.5"
+SETS[realsense]="--data rgbd:$S/ucn_demo_realsense --depth-scale 1000"
+SETS[synthetic]="--data synthetic --samples 16"
+SETS[kitti_val]="--data kitti-lidar:$S/kitti_object_lidar_pointpillars_demo/val"
+SETS[kitti_test]="--data kitti-lidar:$S/kitti_object_lidar_pointpillars_demo/test"
+export OMP_NUM_THREADS=2
+set -f  # the globs above are for pointfusion eval, not for the shell
+for set in "${!SETS[@]}"; do
+  case $set in kitti*) P="--patterns scan --counts 32,200,500,1000,5000" ;; *) P="--patterns uniform,sfm --counts 0,2,32,200,500,1000" ;; esac
+  # shellcheck disable=SC2086
+  ( "$PY" -m pointfusion eval --no-model ${SETS[$set]} $P --out $L/eval/$set/baselines > $L/eval_${set}_b.log 2>&1 ) &
+  for n in default small; do
+    # shellcheck disable=SC2086
+    ( "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device cuda ${SETS[$set]} $P \
+        --out $L/eval/$set/$n > $L/eval_${set}_$n.log 2>&1 ) &
+  done
+done
+wait
+set +f
+for set in "${!SETS[@]}"; do
+  "$PY" scripts/merge_eval.py --out $L/eval/$set "default=$L/eval/$set/default/results.json" \
+    "small=$L/eval/$set/small/results.json" "baselines=$L/eval/$set/baselines/results.json" \
+    && grep -A10 "RMSE" $L/eval/$set/results.md | head -24 || tail -3 $L/eval_${set}_*.log
+done
+step "bench_model latency"
+timeout 120 "$PY" benchmarks/bench_model.py --device cuda --out $L --suites latency > $L/bench_model.log 2>&1 || echo "bench_model failed"
+tail -15 $L/bench_model.log
+ck=$(ls -d $L/default/checkpoints/step_* 2> /dev/null | tail -1)
+[ -n "$ck" ] && cp "$ck"/model*.pt "$OUT"/
+tar -czf "$OUT/logs.tar.gz" -C $L --exclude='default/checkpoints/*/model-*.pt' --exclude='*/optimizer*' --exclude='*/master*' .
+ls -la "$OUT"
