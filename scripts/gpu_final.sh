@@ -40,7 +40,7 @@ SETS[kitti_test]="--data kitti-lidar:$S/kitti_object_lidar_pointpillars_demo/tes
 export OMP_NUM_THREADS=2
 set -f  # the globs above are for pointfusion eval, not for the shell
 for set in "${!SETS[@]}"; do
-  case $set in kitti*) P="--patterns scan --counts 32,200,500,1000,5000" ;; *) P="--patterns uniform,sfm --counts 0,2,32,200,500,1000" ;; esac
+  case $set in kitti*) P="--patterns scan --counts 32,200,500,1000,5000" ;; *) P="--patterns uniform,sfm --counts 0,2,32,200,500,1000,2000" ;; esac
   # shellcheck disable=SC2086
   ( "$PY" -m pointfusion eval --no-model ${SETS[$set]} $P --out $L/eval/$set/baselines > $L/eval_${set}_b.log 2>&1 ) &
   for n in default small; do
@@ -56,6 +56,15 @@ for set in "${!SETS[@]}"; do
     "small=$L/eval/$set/small/results.json" "baselines=$L/eval/$set/baselines/results.json" \
     && grep -A10 "RMSE" $L/eval/$set/results.md | head -24 || tail -3 $L/eval_${set}_*.log
 done
+step "behaviour checks (stability, outliers, confidence, range)"
+for n in default small; do
+  "$PY" scripts/model_checks.py --checkpoint $L/$n --data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --samples 12 \
+    --points 200 --out $L/checks_tum_$n.json > $L/checks_tum_$n.log 2>&1 &
+  "$PY" scripts/model_checks.py --checkpoint $L/$n --data synthetic --samples 12 --points 200 \
+    --out $L/checks_syn_$n.json > $L/checks_syn_$n.log 2>&1 &
+done
+wait
+tail -n 30 $L/checks_tum_default.log
 step "bench_model latency"
 timeout 120 "$PY" benchmarks/bench_model.py --device cuda --out $L --suites latency > $L/bench_model.log 2>&1 || echo "bench_model failed"
 tail -15 $L/bench_model.log

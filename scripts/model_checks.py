@@ -1,0 +1,99 @@
+"""Behaviour checks of a checkpoint that RMSE tables do not show (issue 12's stability and confidence targets).
+
+On frames of a data set (``pointfusion eval``'s ``--data`` specs), with uniform points drawn as ``pointfusion eval``
+draws them, it measures:
+
+- ``shift_1um``: largest relative change of any pixel when every point moves by 1 um (along +x);
+- ``duplicate``: largest relative change when every point is given twice;
+- ``outlier``: relative change from one gross outlier (a point at 3x its depth) near it (within 8 px) and far
+  from it (beyond 32 px), largest over pixels;
+- ``confidence``: RMSE of the most confident half of the valid pixels / RMSE of the least confident half;
+- ``out_of_range``: share of pixels outside [0.5x, 2x] of the fill's depth range (min..max of the fill).
+
+    python scripts/model_checks.py --checkpoint RUN --data rgbd:FOLDER --depth-scale 5000 --samples 8 --points 200
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+
+import pointfusion
+from pointfusion.evaluate import _points, open_frames
+from pointfusion.training.data import mix_seed
+
+
+@torch.no_grad()
+def checks(model, frame, pts: torch.Tensor, device) -> dict:
+    rgb = frame["rgb"][None].to(device)
+    K = frame["intrinsics"].float()[None].to(device)
+    gt = frame["depth"].float()[None].to(device)
+    p = pts[None].to(device)
+
+    def run(q):
+        return model(rgb, q, K)
+
+    base = run(p)
+    d = base["depth"]
+    rel = lambda a: float(((a - d).abs() / d).max())                              # noqa: E731
+    out = {"shift_1um": rel(run(p + torch.tensor([1e-6, 0, 0], device=device))["depth"]),
+           "duplicate": rel(run(torch.cat([p, p], 1))["depth"])}
+    # one outlier: the first point moved to 3x its depth along its ray
+    q = p.clone()
+    q[0, 0] *= 3.0
+    change = ((run(q)["depth"] - d).abs() / d)[0, 0]
+    uv = K[0] @ p[0, 0] / p[0, 0, 2]
+    H, W = d.shape[-2:]
+    yy, xx = torch.meshgrid(torch.arange(H, device=device), torch.arange(W, device=device), indexing="ij")
+    r = ((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2).sqrt()
+    out["outlier_near"] = float(change[r <= 8].max()) if (r <= 8).any() else None
+    out["outlier_far"] = float(change[r > 32].max()) if (r > 32).any() else None
+    valid = gt > 0
+    err = (d - gt).abs()[valid]
+    conf = base["confidence"][valid]
+    if conf.numel() >= 2:
+        order = conf.argsort()
+        half = conf.numel() // 2
+        lo, hi = err[order[:half]], err[order[half:]]
+        out["confidence"] = float(hi.pow(2).mean().sqrt() / lo.pow(2).mean().sqrt().clamp_min(1e-12))
+    fill = base.get("fill")
+    if fill is not None and (fill > 0).any():
+        f = fill[fill > 0]
+        lo, hi = float(f.min()) * 0.5, float(f.max()) * 2.0
+        out["out_of_range"] = float(((d < lo) | (d > hi)).float().mean())
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint")
+    ap.add_argument("--data", default="synthetic")
+    ap.add_argument("--depth-scale", type=float)
+    ap.add_argument("--intrinsics")
+    ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--points", type=int, default=200)
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--out")
+    a = ap.parse_args()
+    frames, _ = open_frames(a.data, samples=a.samples, depth_scale=a.depth_scale, intrinsics=a.intrinsics)
+    model = pointfusion.load_model(a.checkpoint, device=a.device)
+    rows = []
+    for i in range(len(frames)):
+        f = frames[i]
+        pts = _points("uniform", f, a.points, mix_seed(0, i, 0, a.points))
+        rows.append(checks(model, f, pts, a.device))
+    keys = sorted({k for r in rows for k in r})
+    summary = {}
+    for k in keys:
+        vals = [r[k] for r in rows if r.get(k) is not None]
+        summary[k] = {"max": max(vals), "mean": sum(vals) / len(vals)} if vals else None
+    result = {"data": a.data, "frames": len(rows), "points": a.points, "checkpoint": a.checkpoint, "summary": summary}
+    print(json.dumps(result, indent=1))
+    if a.out:
+        from pointfusion.checkpoint import atomic_write_text
+        atomic_write_text(a.out, json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
