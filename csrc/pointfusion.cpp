@@ -17,6 +17,10 @@ TORCH_LIBRARY(pointfusion, m) {
         " -> Tensor");
   m.def("gather_from_image(Tensor image, Tensor pix) -> Tensor");
   m.def("_gather_from_image_backward(Tensor grad_out, Tensor pix, SymInt height, SymInt width) -> Tensor");
+  // Dense fill of sparse depth (sector-nearest inverse-distance weighting); see include/pointfusion/ops.h and
+  // docs/ops_densify.md.
+  m.def("densify(Tensor uv, Tensor depth, Tensor? lengths, SymInt height, SymInt width, int sectors, float power)"
+        " -> (Tensor dense, Tensor distance)");
   // FKAConv alignment MLP: layer-2 statistics per row, and the fused alignment + aggregation F = X^T A, each with
   // its backward op; see include/pointfusion/ops.h and docs/fkaconv.md.
   m.def("fkaconv_stats(Tensor u, Tensor w, Tensor idx, Tensor fc1, Tensor norm1, Tensor fc2)"

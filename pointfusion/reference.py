@@ -134,7 +134,9 @@ def densify(uv: Tensor, depth: Tensor, image_size, *, lengths: Optional[Tensor] 
       plus ``(|dx| < |dy|)`` (exact comparisons, so every backend puts a point in the same sector);
     - per sector, the valid point of smallest ``d2`` (ties: the lower index);
     - ``dense = sum_s w_s z_s / sum_s w_s`` over the sectors that have a point, ``w_s = (d2_s + 1e-12)^(-power/2)``
-      (a point on the pixel centre reproduces its depth to float precision);
+      (a point on the pixel centre reproduces its depth to float precision), computed as
+      ``((min_s d2_s + 1e-12) / (d2_s + 1e-12))^(power/2)`` (the same ratio; it cannot overflow for a large power)
+      and summed in sector order;
     - ``distance = sqrt(min_s d2_s)``, in pixels.
 
     Pixels of a cloud without a valid point get ``dense = 0`` and ``distance = inf``.
@@ -173,18 +175,23 @@ def densify(uv: Tensor, depth: Tensor, image_size, *, lengths: Optional[Tensor] 
             sec = (dx < 0).long() + 2 * (dy < 0).long()
             if sectors == 8:
                 sec = 2 * sec + (dx.abs() < dy.abs()).long()
-        num = torch.zeros_like(d2[..., 0])
-        den = torch.zeros_like(d2[..., 0])
-        best = torch.full_like(d2[..., 0], float("inf"))
+        ms, zs = [], []
         for s in range(sectors):
             ds = torch.where(sec == s, d2, inf)
             m, i = ds.min(-1)                                  # min returns the first (lowest) index of ties
+            ms.append(m)
+            zs.append(z.gather(1, i))
+        best = torch.stack(ms).amin(0)
+        # w_s = (d2_s + eps)^(-power/2), divided by the nearest point's (the same ratio; no overflow for a large
+        # power): ((best + eps) / (d2_s + eps))^(power/2), summed in sector order
+        num = torch.zeros_like(best)
+        den = torch.zeros_like(best)
+        for m, zz in zip(ms, zs):
             found = torch.isfinite(m)
-            w = torch.where(found, (m + 1e-12) ** (-power / 2), torch.zeros_like(m))
-            num = num + w * torch.where(found, z.gather(1, i), torch.zeros_like(m))
+            w = torch.where(found, ((best + 1e-12) / (m + 1e-12)) ** (power / 2), torch.zeros_like(m))
+            num = num + w * torch.where(found, zz, torch.zeros_like(m))
             den = den + w
-            best = torch.minimum(best, m)
-        dense[:, c0:c0 + chunk] = torch.where(den > 0, num / den.clamp_min(1e-300 if compute == torch.float64
-                                                                           else 1e-30), torch.zeros_like(num))
-        dist[:, c0:c0 + chunk] = best.sqrt()
+        dense[:, c0:c0 + chunk] = torch.where(den > 0, num / den.clamp_min(1.0), torch.zeros_like(num))
+        dist[:, c0:c0 + chunk] = best.double().sqrt().to(compute)   # correctly rounded (torch's float32 CPU sqrt
+        #                                                             is not always)
     return dense.view(B, 1, H, W).to(uv.dtype), dist.view(B, 1, H, W).to(uv.dtype)

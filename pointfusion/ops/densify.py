@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 from .. import _config, reference
-from ._common import image_size_arg
+from ._common import check_lengths_values, image_size_arg, register_autocast_fp32
 from .projection import project_points
 
 __all__ = ["Densified", "densify", "densify_uv"]
@@ -32,19 +32,6 @@ class Densified(NamedTuple):
 
     depth: Tensor
     distance: Tensor
-
-
-def _check_args(uv: Tensor, depth: Tensor, sectors: int, power: float) -> None:
-    if not isinstance(uv, Tensor) or not isinstance(depth, Tensor):
-        raise TypeError(f"{_OP}: uv and depth must be tensors, got {type(uv).__name__} and {type(depth).__name__}")
-    if uv.dim() != 3 or uv.shape[2] != 2:
-        raise ValueError(f"{_OP}: uv must be [B, N, 2], got {list(uv.shape)}")
-    if depth.shape != uv.shape[:2]:
-        raise ValueError(f"{_OP}: depth must be [B, N] = {list(uv.shape[:2])} like uv, got {list(depth.shape)}")
-    if sectors not in (1, 4, 8):
-        raise ValueError(f"{_OP}: sectors must be 1, 4 or 8, got {sectors}")
-    if not (isinstance(power, (int, float)) and math.isfinite(power) and power >= 0):
-        raise ValueError(f"{_OP}: power must be a finite number >= 0, got {power}")
 
 
 def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths: Optional[Tensor] = None,
@@ -77,15 +64,17 @@ def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths:
         >>> fill, dist = pointfusion.ops.densify_uv(uv, z, (32, 48))
     """
     H, W = image_size_arg("densify", image_size)
-    _check_args(uv, depth, sectors, power)
-    if uv.dtype != depth.dtype:
-        raise ValueError(f"{_OP}: uv and depth must have the same dtype, got {uv.dtype} and {depth.dtype}")
-    if not (H > 0 and W > 0):
-        raise ValueError(f"{_OP}: image_size (H, W) must be positive, got ({H}, {W})")
-    if lengths is not None:
-        lengths = lengths.to(uv.device)
-    dense, dist = reference.densify(uv.detach(), depth.detach(), (H, W), lengths=lengths, sectors=sectors,
-                                    power=power)
+    if _config.use_reference():
+        return Densified(*reference.densify(uv, depth, (H, W), lengths=lengths, sectors=sectors, power=power))
+    if _config.syncing_checks_active() and isinstance(uv, Tensor) and uv.dim() == 3:
+        check_lengths_values("densify", "lengths", lengths, uv.shape[1], "N")
+    if isinstance(power, bool) or not isinstance(power, (int, float)):
+        raise ValueError(f"{_OP}: power must be a finite number >= 0, got {power!r}")
+    if isinstance(sectors, bool) or not isinstance(sectors, int):
+        raise ValueError(f"{_OP}: sectors must be 1, 4 or 8, got {sectors!r}")
+    with torch.no_grad():
+        dense, dist = torch.ops.pointfusion.densify.default(uv.detach(), depth.detach(), lengths, H, W, sectors,
+                                                            float(power))
     return Densified(dense, dist)
 
 
@@ -117,3 +106,33 @@ def densify(points: Tensor, intrinsics: Tensor, image_size: Sequence[int], *, le
     if out_dtype != compute:
         res = Densified(res.depth.to(out_dtype), res.distance.to(out_dtype))
     return res
+
+
+# ---- fake kernel: the same checks as csrc/densify.cpp, then the output shapes --------------------------------------
+def _check(cond, msg: str) -> None:
+    torch._check(cond, lambda: f"{_OP}: {msg}")
+
+
+@torch.library.register_fake("pointfusion::densify")
+def _densify_fake(uv, depth, lengths, height, width, sectors, power):
+    _check(uv.dim() == 3 and uv.shape[2] == 2, f"uv must be [B, N, 2], got {list(uv.shape)}")
+    _check(uv.dtype.is_floating_point, f"uv must be float16, bfloat16, float32 or float64, got {uv.dtype}")
+    B, N = uv.shape[0], uv.shape[1]
+    _check(depth.dim() == 2 and depth.shape[0] == B and depth.shape[1] == N,
+           f"depth must be [B, N] = [{B}, {N}] like uv, got {list(depth.shape)}")
+    _check(depth.dtype == uv.dtype, f"uv and depth must have the same dtype, got {uv.dtype} and {depth.dtype}")
+    _check(depth.device == uv.device, f"uv and depth must be on the same device, got {uv.device} and {depth.device}")
+    if lengths is not None:
+        _check(lengths.dtype == torch.int64, f"lengths must be int64, got {lengths.dtype}")
+        _check(lengths.dim() == 1 and lengths.shape[0] == B, f"lengths must be [B] = [{B}], got {list(lengths.shape)}")
+        _check(lengths.device == uv.device,
+               f"lengths must be on {uv.device} like the other inputs, got {lengths.device}")
+    torch._check_value(height > 0 and width > 0,
+                       lambda: f"{_OP}: image_size (H, W) must be positive, got ({height}, {width})")
+    torch._check_value(sectors in (1, 4, 8), lambda: f"{_OP}: sectors must be 1, 4 or 8, got {sectors}")
+    torch._check_value(math.isfinite(power) and power >= 0,
+                       lambda: f"{_OP}: power must be a finite number >= 0, got {power}")
+    return uv.new_empty((B, 1, height, width)), uv.new_empty((B, 1, height, width))
+
+
+register_autocast_fp32("densify")

@@ -156,6 +156,31 @@ at::Tensor gather_from_image_backward_cuda(const at::Tensor& grad_out, const at:
                                            int64_t width);
 #endif
 
+// ---- densify ------------------------------------------------------------------------------------------------------
+// Dense fill of an H x W grid from sparse points in pixel coordinates: per pixel and per angular sector the nearest
+// valid point, then their inverse-distance weighted mean (rules in densify_common.h, spec
+// pointfusion.reference.densify).
+// Args:
+//   uv       [B, N, 2] float16/bfloat16/float32/float64: (u column, v row), pixel centres at integers
+//   depth    [B, N] same dtype and device
+//   lengths  optional int64 [B]: valid points per cloud (default N)
+//   height, width  > 0
+//   sectors  1, 4 or 8; power finite, >= 0
+// Returns (dense, distance), both [B, 1, H, W] of the dtype of uv: the fill (0 for a cloud without a valid point)
+// and the distance in pixels to the nearest valid point (inf there). A point is valid when inside lengths, finite,
+// depth > 0 and uv inside [-0.5, W - 0.5) x [-0.5, H - 0.5). float16/bfloat16 are computed in float32. No autograd.
+void check_densify_inputs(const at::Tensor& uv, const at::Tensor& depth, const c10::optional<at::Tensor>& lengths,
+                          int64_t height, int64_t width, int64_t sectors, double power);
+
+std::tuple<at::Tensor, at::Tensor> densify_cpu(const at::Tensor& uv, const at::Tensor& depth,
+                                               const c10::optional<at::Tensor>& lengths, int64_t height,
+                                               int64_t width, int64_t sectors, double power);
+#ifdef PF_WITH_CUDA
+std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::Tensor& depth,
+                                                const c10::optional<at::Tensor>& lengths, int64_t height,
+                                                int64_t width, int64_t sectors, double power);
+#endif
+
 // ---- fkaconv: the alignment MLP + aggregation of FKAConv (docs/fkaconv.md) ------------------------------------
 // Rows are support points (b, m) with K neighbour entries each; S kernel elements. Common arguments:
 //   u      [B, M, K, 3] float32/float64: centred neighbour coordinates divided by the radius
