@@ -4,7 +4,10 @@
 # so each sees the same share of the card), each evaluated on the carried real frames (.gpu_data/tum_fr1_rpy, the
 # main real validation set) and the synthetic test split. The winner (lowest mean RMSE on tum_fr1_rpy) comes back
 # as float32 shards; everything else as logs.tar.gz.
-# Usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON_SAMPLES [VARIANTS]   (VARIANTS: names below, comma-separated)
+# Two phases, so that each fits one 10-minute call (the second on the machine still warm from the first):
+#   PHASE=train (default): build, densify CUDA tests and benchmark, train; the "fill" variant comes back as float32
+#   shards (so that a machine given back in between loses nothing essential). PHASE=eval: evaluate and pick.
+# Usage: [PHASE=eval] scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON_SAMPLES [VARIANTS]   (VARIANTS: comma-separated)
 set -uo pipefail
 OUT=${1:?usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON [VARIANTS]}
 MIN=${2:?minutes}
@@ -14,9 +17,11 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 export PYTHONUNBUFFERED=1
 L=/tmp/abl
-rm -rf $L && mkdir -p $L
+PHASE=${PHASE:-train}
+[ "$PHASE" = train ] && rm -rf $L
+mkdir -p $L
 step() { echo "== $(date +%T) $*" | tee -a $L/steps.log; }
-finish() { tar -czf "$OUT/logs.tar.gz" -C $L --exclude='*.pt' . ; ls -la "$OUT"; }
+finish() { tar -czf "$OUT/ablation_${PHASE}_logs.tar.gz" -C $L --exclude='*.pt' . ; ls -la "$OUT"; }
 
 declare -A V
 V[paper]="--set model.preset=paper --set optim.schedule=paper --set optim.lr=1.2e-4 --set loss.l1=0 --set data.points_focus_fraction=0 --set data.points_max=1000 --set optim.grad_clip=0"
@@ -26,6 +31,8 @@ V[fill_nol1]="--set loss.l1=0"
 V[fill_s8]="--set model.fill_sectors=8"
 V[fill_lr2]="--set optim.lr=2e-3"
 
+IFS=, read -ra NAMES <<< "$VARIANTS"
+if [ "$PHASE" = train ]; then
 if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info()['backends'])" 2> /dev/null; then
   step build
   "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; finish; exit 1; }
@@ -39,7 +46,6 @@ timeout 90 "$PY" benchmarks/bench_densify.py --device cuda --out $L > $L/bench_d
 tail -25 $L/bench_densify.log
 
 step "train ${VARIANTS} for $MIN min each, concurrently"
-IFS=, read -ra NAMES <<< "$VARIANTS"
 for n in "${NAMES[@]}"; do
   # shellcheck disable=SC2086
   "$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/$n --max-minutes "$MIN" \
@@ -47,6 +53,11 @@ for n in "${NAMES[@]}"; do
 done
 wait
 for n in "${NAMES[@]}"; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done
+ck=$(ls -d $L/fill/checkpoints/step_* 2> /dev/null | tail -1)
+[ -n "$ck" ] && cp "$ck"/model*.pt "$ck"/model.index.json "$ck"/config.json "$OUT"/
+finish
+exit 0
+fi
 
 step "eval"
 S=${DATA:-.gpu_data}
@@ -79,6 +90,5 @@ print(min(s, key=s.get))
 PYEOF
 )
 step "winner on tum_fr1_rpy: $best"
-ck=$(ls -d $L/$best/checkpoints/step_* 2> /dev/null | tail -1)
-[ -n "$ck" ] && cp "$ck"/model*.pt "$ck"/model.index.json "$ck"/config.json "$OUT"/ && echo "$best $ck" > "$OUT/winner.txt"
+echo "$best" > $L/winner
 finish

@@ -4,20 +4,25 @@
 # the small model from scratch beside it, then evaluate both on every carried real set and the synthetic test split
 # (baselines included), and time the default model (bench_model.py latency). Back: the default model's float32
 # shards and logs.tar.gz (the small checkpoint, eval results, logs).
-# Usage: scripts/gpu_final.sh OUTDIR MINUTES RESUME HORIZON_SAMPLES SCHEDULE_START   (env DATA: carried frames)
+# Two phases, one 10-minute call each: PHASE=train (default) continues and trains, returning the default model's
+# float32 shards; PHASE=eval evaluates, checks and times them (the machine still warm), returning logs.
+# Usage: [PHASE=eval] scripts/gpu_final.sh OUTDIR MINUTES RESUME HORIZON_SAMPLES SCHEDULE_START   (env DATA)
 set -uo pipefail
 OUT=${1:?usage}; MIN=${2:?minutes}; RESUME=${3:?resume checkpoint}; HOR=${4:?horizon}; START=${5:?schedule start}
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 export PYTHONUNBUFFERED=1
 L=/tmp/final
-rm -rf $L && mkdir -p $L
+PHASE=${PHASE:-train}
+[ "$PHASE" = train ] && rm -rf $L
+mkdir -p $L
 S=${DATA:-.gpu_data}
 step() { echo "== $(date +%T) $*" | tee -a $L/steps.log; }
 if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info()['backends'])" 2> /dev/null; then
   step build
   "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; exit 1; }
 fi
+if [ "$PHASE" = train ]; then
 step "train: default from $RESUME, small from scratch, $MIN min"
 "$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/default --resume "$RESUME" --max-minutes "$MIN" \
   --set optim.horizon_samples="$HOR" --set optim.schedule_start="$START" > $L/default.train.log 2>&1 &
@@ -27,6 +32,13 @@ step "train: default from $RESUME, small from scratch, $MIN min"
   --set tensorboard=false --set checkpoint.keep_last=1 > $L/small.train.log 2>&1 &
 wait
 for n in default small; do echo "-- $n"; tail -3 $L/$n.train.log; done
+ck=$(ls -d $L/default/checkpoints/step_* 2> /dev/null | tail -1)
+[ -n "$ck" ] && cp "$ck"/model*.pt "$OUT"/
+tar -czf "$OUT/final_train_logs.tar.gz" -C $L --exclude='default/checkpoints/*/model-*.pt' --exclude='*/optimizer*' \
+  --exclude='*/master*' .
+ls -la "$OUT"
+exit 0
+fi
 
 step "eval (every set in parallel; baselines once per set)"
 declare -A SETS
@@ -68,7 +80,5 @@ tail -n 30 $L/checks_tum_default.log
 step "bench_model latency"
 timeout 120 "$PY" benchmarks/bench_model.py --device cuda --out $L --suites latency > $L/bench_model.log 2>&1 || echo "bench_model failed"
 tail -15 $L/bench_model.log
-ck=$(ls -d $L/default/checkpoints/step_* 2> /dev/null | tail -1)
-[ -n "$ck" ] && cp "$ck"/model*.pt "$OUT"/
-tar -czf "$OUT/logs.tar.gz" -C $L --exclude='default/checkpoints/*/model-*.pt' --exclude='*/optimizer*' --exclude='*/master*' .
+tar -czf "$OUT/final_eval_logs.tar.gz" -C $L --exclude='*.pt' .
 ls -la "$OUT"
