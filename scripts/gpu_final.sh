@@ -24,7 +24,7 @@ if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info(
 fi
 if [ "$PHASE" = train ]; then
 step "train: default from $RESUME, small from scratch, $MIN min"
-"$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/default --resume "$RESUME" --max-minutes "$MIN" \
+"$PY" -m pointfusion train --output-dir $L/default --resume "$RESUME" --max-minutes "$MIN" \
   --set optim.horizon_samples="$HOR" --set optim.schedule_start="$START" > $L/default.train.log 2>&1 &
 "$PY" -m pointfusion train --config configs/small.toml --output-dir $L/small --max-minutes "$MIN" \
   --set data.render_device=train --set data.num_workers=0 --set data.image_size=228,304 --set batch_size=32 \
