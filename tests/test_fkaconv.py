@@ -3,6 +3,7 @@ compile, CPU/CUDA parity, errors, registration."""
 from __future__ import annotations
 
 import copy
+import importlib
 
 import pytest
 import torch
@@ -601,3 +602,91 @@ def test_fkaconv_cuda_errors_and_validation():
     t = op_inputs(dtype=torch.float32, device="cuda")
     with pytest.raises(RuntimeError, match="pointfusion::fkaconv_aggregate: x must be on the device of u"):
         torch.ops.pointfusion.fkaconv_aggregate(*(t[k].cpu() if k == "x" else t[k] for k in AGG_ARGS))
+
+
+# ---- host overhead: no read-back without validation, one with it, no Python autograd layer without grad ----------
+_READBACKS = ("item", "tolist", "__bool__", "__int__", "__float__", "__index__", "cpu", "numpy")
+
+
+def _count_readbacks(monkeypatch, fail: bool):
+    """Patches every way Python reads a tensor's values back (each a device sync on an accelerator); returns the
+    list of calls, or raises at the first one when ``fail``."""
+    calls = []
+    for name in _READBACKS:
+        original = getattr(torch.Tensor, name)
+
+        def patched(self, *args, _name=name, _original=original, **kwargs):
+            if fail:
+                raise AssertionError(f"host read-back torch.Tensor.{_name}")
+            calls.append(_name)
+            return _original(self, *args, **kwargs)
+        monkeypatch.setattr(torch.Tensor, name, patched)
+    return calls
+
+
+@pytest.mark.parametrize("training", [False, True])
+def test_fkaconv_no_host_sync_without_validation(monkeypatch, training):
+    """With validation off, the accelerator path (run here on the CPU: its checks are made to behave like
+    CUDA's) reads nothing back, forward or backward: no .item(), no bool(t), no Python branch on tensor values.
+    Out-of-range indices then count as missing neighbours, as on CUDA."""
+    mod = importlib.import_module("pointfusion.ops.fkaconv")  # the module (pointfusion.ops.fkaconv is the function)
+
+    _, x, pos, support, idx, lengths, _ = sample_inputs_fkaconv(dtype=torch.float32)[2]  # missing, NaN, lengths
+    N = pos.shape[2]
+    conv = FKAConv(x.shape[1], 6, neighbors=idx.shape[2]).train(training)
+    bad = idx.clone()
+    bad[0, 2, 0], bad[1, 3, 1] = N + 5, -7  # out of range: missing when unchecked
+    want = conv(x, pos, support, torch.where((bad < 0) | (bad >= N), -1, bad), lengths=lengths)
+    want_radius = conv.norm_radius.clone()
+    conv.norm_radius.fill_(1.0)
+    monkeypatch.setattr(mod, "_ALWAYS_CHECKED", ())
+    _count_readbacks(monkeypatch, fail=True)
+    with pointfusion.validation(False):
+        xx, pp, ss = leaves(x, pos, support)
+        out = conv(xx, pp, ss, bad, lengths=lengths)
+        radius = conv.norm_radius.clone()
+        (out * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum().backward()
+        conv(xx, pp, lengths=lengths).sum()  # support = pos: the shared validity path, default kNN neighbourhoods
+    monkeypatch.undo()
+    assert torch.equal(out, want) and torch.equal(radius, want_radius)
+    assert all(t.grad is not None and torch.isfinite(t.grad).all() for t in (xx, pp, ss))
+
+
+def test_fkaconv_validation_reads_back_once(monkeypatch):
+    """With validation on, the accelerator path's value checks (lengths, support_lengths, idx) share one read-back,
+    and still raise for the first bad argument."""
+    mod = importlib.import_module("pointfusion.ops.fkaconv")  # the module (pointfusion.ops.fkaconv is the function)
+
+    a = _args()
+    B, N, M = a["pos"].shape[0], a["pos"].shape[2], a["support"].shape[2]
+    monkeypatch.setattr(mod, "_ALWAYS_CHECKED", ())
+    calls = _count_readbacks(monkeypatch, fail=False)
+    fkaconv(a["x"], a["pos"], a["support"], a["idx"], a["weights"], lengths=torch.full((B,), N),
+            support_lengths=torch.full((B,), M))
+    assert calls == ["tolist"]
+    with pytest.raises(ValueError, match=r"support_lengths must lie in \[0, M\]"):
+        fkaconv(a["x"], a["pos"], a["support"], a["idx"], a["weights"], support_lengths=torch.full((B,), M + 1))
+
+
+def test_call_op_without_grad_skips_the_python_autograd_layer(monkeypatch):
+    """call_op redispatches below autograd when no gradient can be needed (same result, no graph), and goes
+    through the registered autograd when one can."""
+    import torch._library.autograd as lib_autograd
+
+    from pointfusion.ops._common import call_op
+
+    t = op_inputs(dtype=torch.float64)
+    op = torch.ops.pointfusion.fkaconv_stats.default
+    args = [t[k] for k in STATS_ARGS]
+    want = op(*args)
+    with torch.no_grad():
+        got = call_op(op, *args)
+    assert all(torch.equal(a, b) for a, b in zip(want, got)) and got[0].grad_fn is None
+    got = call_op(op, *args)  # nothing requires grad
+    assert all(torch.equal(a, b) for a, b in zip(want, got))
+    u = args[0].detach().requires_grad_()
+    mean, _ = call_op(op, u, *args[1:])
+    assert mean.grad_fn is not None
+    mean.sum().backward()
+    assert u.grad is not None and torch.isfinite(u.grad).all()
+    assert lib_autograd is not None

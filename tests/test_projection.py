@@ -541,3 +541,55 @@ def test_accelerator_camera_checks_on_host_copies():
     ext[0, 3] = float("inf")
     with pytest.raises(ValueError, match="project_points: extrinsics must be finite"):
         _check_camera_values(K, ext)
+
+
+def test_accelerator_value_checks_one_transfer(monkeypatch):
+    """The accelerator path of project_points' value checks (lengths range, intrinsics, extrinsics) moves
+    everything to the host in one copy before reading any value; called directly so it runs without a GPU."""
+    from pointfusion.ops.projection import _check_values
+
+    p = scene_points(2, 5)
+    K = camera(4, 4, B=2)
+    events = []
+    for name in ("cpu", "tolist", "item", "__bool__", "__int__", "__float__"):
+        original = getattr(torch.Tensor, name)
+
+        def patched(self, *args, _name=name, _original=original, **kwargs):
+            events.append(_name)
+            return _original(self, *args, **kwargs)
+        monkeypatch.setattr(torch.Tensor, name, patched)
+    _check_values(p, K, torch.eye(4), torch.tensor([5, 3]))
+    assert events.count("cpu") == 1 and events[0] == "cpu"
+    events.clear()
+    with pytest.raises(ValueError, match=r"project_points: lengths must lie in \[0, N\] = \[0, 5\], got values in "
+                                         r"\[3, 6\]"):
+        _check_values(p, K, None, torch.tensor([6, 3]))
+    assert events.count("cpu") == 1 and events[0] == "cpu"
+    bad = K.clone()
+    bad[1, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="intrinsics must be finite, got a non-finite entry in matrix 1"):
+        _check_values(p, bad, None, torch.tensor([5, 3]))
+    with pytest.raises(ValueError, match="project_points: intrinsics must be invertible, got a singular matrix 0"):
+        _check_values(p, torch.zeros(3, 3), None, None)
+    ext = torch.eye(4)
+    ext[0, 3] = float("inf")
+    with pytest.raises(ValueError, match="project_points: extrinsics must be finite"):
+        _check_values(p, K[0], ext, None)
+    monkeypatch.undo()
+    _check_values(p, K, None, torch.zeros(0, dtype=torch.int64))  # nothing to check but K
+
+
+def test_value_ranges_one_read_back(monkeypatch):
+    from pointfusion.ops._common import check_lengths_values_all, value_ranges
+
+    calls = []
+    original = torch.Tensor.tolist
+    monkeypatch.setattr(torch.Tensor, "tolist", lambda self: calls.append(1) or original(self))
+    assert value_ranges(torch.tensor([3, -1, 7]), torch.tensor([[2]]), torch.tensor([0, 9])) == \
+        [(-1, 7), (2, 2), (0, 9)]
+    assert value_ranges(torch.tensor([4, 5])) == [(4, 5)]
+    assert len(calls) == 2
+    meta = torch.tensor([1, 2], device="meta")  # accelerator tensors only (CPU kernels check their own)
+    check_lengths_values_all("knn", [("a", None, 3, "M"), ("b", torch.tensor([9]), 3, "N")])  # CPU: skipped
+    with pytest.raises(NotImplementedError):  # a meta tensor cannot be read: the check does try, once
+        check_lengths_values_all("knn", [("a", meta, 3, "M"), ("b", meta, 3, "N")])

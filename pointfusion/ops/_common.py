@@ -6,12 +6,37 @@ from typing import Optional
 import torch
 
 
+def _any_requires_grad_py(*args) -> bool:
+    return any(isinstance(a, torch.Tensor) and a.requires_grad for a in args)
+
+
+_any_requires_grad = getattr(torch._C, "_any_requires_grad", _any_requires_grad_py)
+_functorch_active = getattr(torch._C, "_are_functorch_transforms_active", lambda: False)
+
+
+def call_op(op, *args):
+    """``op(*args)`` for a pointfusion op whose autograd is registered from Python (``torch.library.
+    register_autograd``), without that Python layer when no gradient can be needed.
+
+    torch.library's autograd kernel is Python code that runs on every call, also when nothing requires grad
+    (it then only redispatches below autograd): tens of microseconds per call, the largest host cost of a small
+    op. When grad mode is off or no tensor argument requires grad, this redispatches below autograd directly,
+    exactly what that kernel would do (autocast and every other dispatch key still apply). While tracing for
+    torch.compile or under functorch transforms the op is called normally.
+    """
+    if torch.compiler.is_compiling() or (torch.is_grad_enabled() and _any_requires_grad(*args)) \
+            or _functorch_active():
+        return op(*args)
+    with torch._C._AutoDispatchBelowAutograd():
+        return op(*args)
 
 
 def value_ranges(*tensors: torch.Tensor) -> list:
     """[(min, max), ...] of non-empty integer tensors as Python ints, read back with one device sync for all of
-    them (each int(t.min()) would wait for the device separately)."""
-    return torch.stack([torch.stack([t.min(), t.max()]) for t in tensors]).tolist()
+    them (each int(t.min()) would wait for the device separately); one ``aminmax`` pass per tensor."""
+    pairs = [torch.stack(torch.aminmax(t)) for t in tensors]
+    flat = (pairs[0] if len(pairs) == 1 else torch.cat(pairs)).tolist()
+    return [(flat[2 * i], flat[2 * i + 1]) for i in range(len(tensors))]
 
 
 def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], size: int, size_name: str) -> None:
@@ -19,12 +44,19 @@ def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], si
 
     Synchronises with the device, so it is skipped when validation is off and inside torch.compile.
     """
-    if lengths is None or lengths.device.type == "cpu" or lengths.numel() == 0:
+    check_lengths_values_all(op, [(name, lengths, size, size_name)])
+
+
+def check_lengths_values_all(op: str, checks: list) -> None:
+    """:func:`check_lengths_values` of several ``(name, lengths, size, size_name)`` at once, with one device sync
+    for all of them; the first bad one (in list order) raises."""
+    checks = [c for c in checks if c[1] is not None and c[1].device.type != "cpu" and c[1].numel()]
+    if not checks:
         return
-    (lo, hi), = value_ranges(lengths)
-    if lo < 0 or hi > size:
-        raise ValueError(f"pointfusion::{op}: {name} must lie in [0, {size_name}] = [0, {size}], "
-                         f"got values in [{lo}, {hi}]")
+    for (name, _, size, size_name), (lo, hi) in zip(checks, value_ranges(*(c[1] for c in checks))):
+        if lo < 0 or hi > size:
+            raise ValueError(f"pointfusion::{op}: {name} must lie in [0, {size_name}] = [0, {size}], "
+                             f"got values in [{lo}, {hi}]")
 
 
 def register_autocast_fp32(op: str) -> None:

@@ -33,12 +33,17 @@ import torch
 from torch import Tensor
 
 from .. import _config, reference
-from ._common import register_autocast_fp32, value_ranges
+from ._common import call_op, register_autocast_fp32, value_ranges
 
 __all__ = ["fkaconv"]
 
 _WEIGHT_KEYS = ("fc1", "fc2", "fc3", "bn1_weight", "bn1_bias", "bn2_weight", "bn2_bias", "alpha", "beta",
                 "norm_radius", "cv_weight", "cv_bias")
+
+
+# devices whose value checks always run: reading a CPU tensor back is no device sync (tests empty this to run the
+# accelerator path on the CPU)
+_ALWAYS_CHECKED = ("cpu",)
 
 
 def _fail(msg: str, exc=RuntimeError):
@@ -119,7 +124,7 @@ def _check_values(idx: Tensor, N: int, lengths, support_lengths, M: int) -> None
     validation is on; never inside torch.compile. Unchecked out-of-range values are treated as missing."""
     if torch.compiler.is_compiling():
         return
-    if idx.device.type != "cpu" and not _config.validation_enabled():
+    if idx.device.type not in _ALWAYS_CHECKED and not _config.validation_enabled():
         return
     checks = [(name, t, 0, size, f"[0, {size_name}] = [0, {size}]") for name, t, size, size_name in
               (("lengths", lengths, N, "N"), ("support_lengths", support_lengths, M, "M"))
@@ -187,79 +192,90 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
         K = 1
 
     with torch.autocast(dev.type, enabled=False):
-        wd = {k: (v.to(cdt) if v is not None else None) for k, v in weights.items() if k in _WEIGHT_KEYS}
+        wd = {k: _as_dtype(weights[k], cdt) for k in _WEIGHT_KEYS}
         fc1 = wd["fc1"].reshape(-1, 3)
         S = fc1.shape[0]
         fc2 = wd["fc2"].reshape(S, 2 * S)
         fc3 = wd["fc3"].reshape(S, 2 * S)
 
-        # 1. validity, centred coordinates, distances, radius, distance weights.
-        point_ok = torch.isfinite(pos).all(1)  # [B, N]
-        support_ok = torch.isfinite(support).all(1)  # [B, M]
+        # 1. validity, centred coordinates, distances, radius, distance weights. Validity travels with the
+        # coordinates: the gather table is pos with one NaN column (index N) appended and padded points set to
+        # NaN, missing / out-of-range indices are sent to column N, so an entry names a valid point exactly when
+        # its gathered coordinates are finite (valid points are finite by definition).
+        table = torch.nn.functional.pad(pos, (0, 1), value=float("nan"))  # [B, 3, N + 1]
         if lengths is not None:
-            point_ok = point_ok & (torch.arange(N, device=dev) < lengths[:, None])
-        if support_lengths is not None:
-            support_ok = support_ok & (torch.arange(M, device=dev) < support_lengths[:, None])
-        in_range = (idx >= 0) & (idx < N)
-        idx_safe = torch.where(in_range, idx, 0)
-        entry_ok = (in_range & support_ok[:, :, None]
-                    & torch.gather(point_ok, 1, idx_safe.reshape(B, M * K)).reshape(B, M, K))  # [B, M, K]
-        idx_c = torch.where(entry_ok, idx, -1)
+            table = torch.where(torch.arange(N + 1, device=dev) < lengths[:, None, None], table, float("nan"))
+        if support is pos and support_lengths is lengths:  # the module's default: support = pos
+            support_ok = torch.isfinite(table[:, :, :M]).all(1)  # [B, M]
+        else:
+            support_ok = torch.isfinite(support).all(1)
+            if support_lengths is not None:
+                support_ok = support_ok & (torch.arange(M, device=dev) < support_lengths[:, None])
+        idx_e = idx.clamp(-1, N).remainder(N + 1)  # [B, M, K] in [0, N]; -1 and out of range -> N
+        nbr = torch.gather(table.transpose(1, 2), 1, idx_e.reshape(B, M * K, 1).expand(B, M * K, 3))
+        nbr = nbr.reshape(B, M, K, 3)
+        entry_ok = torch.isfinite(nbr).all(3) & support_ok[:, :, None]  # [B, M, K]
+        idx_c = torch.where(entry_ok, idx_e, -1)
         n_valid = entry_ok.sum(2)  # [B, M]
         row_ok = n_valid > 0
+        nv = n_valid.to(cdt)
 
-        nbr = torch.gather(pos.transpose(1, 2), 1, idx_safe.reshape(B, M * K, 1).expand(B, M * K, 3))
-        q = torch.where(entry_ok[..., None], nbr.reshape(B, M, K, 3) - support.transpose(1, 2)[:, :, None, :], 0.0)
-        r = q.detach().square().sum(-1).sqrt()  # [B, M, K]; detached as in LightConvPoint
+        q = torch.where(entry_ok[..., None], nbr - support.transpose(1, 2)[:, :, None, :], 0.0)  # 0 where invalid
+        r = torch.linalg.vector_norm(q.detach(), dim=3)  # [B, M, K]; detached as in LightConvPoint; 0 where invalid
 
         stored_radius = weights["norm_radius"]
         radius = wd["norm_radius"].detach().reshape(())
         if training:
-            r_max = torch.where(entry_ok, r, 0.0).amax(2)  # r >= 0: rows with a valid entry keep their max
+            r_max = r.amax(2)  # r >= 0 and 0 at invalid entries: rows with a valid entry keep their max, others 0
             n_rows = row_ok.sum()
-            mean_r = torch.where(row_ok, r_max, 0.0).sum() / n_rows.clamp_min(1)
+            mean_r = r_max.sum() / n_rows.clamp_min(1)
             radius = torch.where(n_rows > 0, radius * (1 - momentum) + mean_r * momentum, radius)
-        u = q / radius  # [B, M, K, 3]
+        u = q / radius  # [B, M, K, 3], 0 at invalid entries
 
-        w = torch.where(entry_ok, torch.sigmoid(-wd["alpha"].reshape(()) * r + wd["beta"].reshape(())), 0.0)
-        w_sum = w.sum(2, keepdim=True)
-        w_sum = w_sum + (w_sum == 0) + 1e-6
-        w = w / w_sum * n_valid[..., None].to(cdt)  # [B, M, K], 0 where invalid
+        # sigmoid(-alpha r + beta) written as beta - alpha r (bitwise the same), renormalised to sum to n_valid;
+        # where every weight of a row is 0 any positive denominator gives 0, so (S_n == 0) needs no term
+        w = torch.where(entry_ok, torch.sigmoid(wd["beta"].reshape(()) - wd["alpha"].reshape(()) * r), 0.0)
+        w = w / (w.sum(2, keepdim=True) + 1e-6) * nv[..., None]  # [B, M, K], 0 where invalid
 
-        # 2. InstanceNorm 1 from the moments of u (z1 = fc1 u is linear).
-        mask = entry_ok[..., None].to(cdt)  # [B, M, K, 1]
-        count = mask.sum((1, 2, 3)).clamp_min(1)  # [B]
-        mean_u = (u * mask).sum((1, 2)) / count[:, None]  # [B, 3]
-        centred = (u - mean_u[:, None, None]) * mask
-        cov = torch.einsum("bmkd,bmke->bde", centred, centred) / count[:, None, None]  # [B, 3, 3]
+        # 2. InstanceNorm 1 from the moments of u (z1 = fc1 u is linear); u is 0 at invalid entries.
+        count = nv.sum(1).clamp_min(1)  # [B], valid entries per sample
+        mean_u = u.sum((1, 2)) / count[:, None]  # [B, 3]
+        centred = ((u - mean_u[:, None, None]) * entry_ok[..., None]).reshape(B, M * K, 3)
+        cov = torch.bmm(centred.transpose(1, 2), centred) / count[:, None, None]  # [B, 3, 3]
         mean1 = mean_u @ fc1.t()  # [B, S]
-        var1 = torch.einsum("sd,bde,se->bs", fc1, cov, fc1).clamp_min(0)
+        var1 = ((cov @ fc1.t()) * fc1.t()).sum(1).clamp_min(0)  # diag(fc1 cov fc1^T), [B, S]
         norm1 = torch.stack([mean1, wd["bn1_weight"] / torch.sqrt(var1 + eps), wd["bn1_bias"].expand(B, S)], 1)
 
         # 3. InstanceNorm 2 from the per-row partials (Chan's parallel combination).
-        row_mean, row_m2 = torch.ops.pointfusion.fkaconv_stats.default(u, w, idx_c, fc1, norm1, fc2)
-        n_row = n_valid.to(cdt)[..., None]  # [B, M, 1]
-        n_tot = n_row.sum(1).clamp_min(1)  # [B, 1]
+        row_mean, row_m2 = call_op(torch.ops.pointfusion.fkaconv_stats.default, u, w, idx_c, fc1, norm1, fc2)
+        n_row = nv[..., None]  # [B, M, 1]
+        n_tot = count[:, None]  # [B, 1]
         mean2 = (n_row * row_mean).sum(1) / n_tot  # [B, S]
         var2 = (row_m2.sum(1) + (n_row * (row_mean - mean2[:, None]).square()).sum(1)) / n_tot
         norm2 = torch.stack([mean2, wd["bn2_weight"] / torch.sqrt(var2 + eps), wd["bn2_bias"].expand(B, S)], 1)
 
-        # 4. alignment MLP + aggregation.
-        x_t = x.to(cdt).transpose(1, 2).contiguous()  # [B, N, Cin]
-        feat = torch.ops.pointfusion.fkaconv_aggregate.default(x_t, u, w, idx_c, fc1, norm1, fc2, norm2, fc3)
+        # 4. alignment MLP + aggregation, x points-major (one copy for the layout and the dtype together).
+        x_t = x.transpose(1, 2).to(cdt, memory_format=torch.contiguous_format)  # [B, N, Cin]
+        feat = call_op(torch.ops.pointfusion.fkaconv_aggregate.default, x_t, u, w, idx_c, fc1, norm1, fc2, norm2,
+                       fc3)
 
     # 5. the mixing GEMM, out[b] = W' F[b]^T with W' [Cout, S * Cin] (follows autocast).
     cv = wd["cv_weight"]
     cout = cv.shape[0]
-    w_mix = cv.reshape(cout, Cin, S).permute(0, 2, 1).reshape(cout, S * Cin)
+    w_mix = cv.reshape(cout, Cin, S).transpose(1, 2).reshape(cout, S * Cin)
     out = torch.matmul(w_mix, feat.reshape(B, M, S * Cin).transpose(1, 2))  # [B, Cout, M]
     if wd["cv_bias"] is not None:
-        out = out + wd["cv_bias"].to(out.dtype)[:, None]
+        out = out + _as_dtype(wd["cv_bias"], out.dtype)[:, None]
     out = torch.where(row_ok[:, None], out, 0.0)
-    if not torch.is_autocast_enabled(dev.type):
+    if out.dtype != out_dtype and not torch.is_autocast_enabled(dev.type):
         out = out.to(out_dtype)
-    new_radius = radius.detach().reshape(stored_radius.shape).to(stored_radius.dtype)
-    return out, new_radius
+    new_radius = radius.detach().reshape(stored_radius.shape)
+    return out, _as_dtype(new_radius, stored_radius.dtype)
+
+
+def _as_dtype(t: Optional[Tensor], dtype: torch.dtype) -> Optional[Tensor]:
+    """``t.to(dtype)`` without the dispatch when it is a no-op (None stays None)."""
+    return t if t is None or t.dtype == dtype else t.to(dtype)
 
 
 # ---- fake kernels: the same checks as csrc/fkaconv.cpp, then the output shapes -------------------------------------
@@ -356,7 +372,7 @@ def _stats_backward(ctx, grad_mean, grad_m2):
     u, w, idx, fc1, norm1, fc2, mean = ctx.saved_tensors
     grad_mean = torch.zeros_like(mean) if grad_mean is None else grad_mean
     grad_m2 = torch.zeros_like(mean) if grad_m2 is None else grad_m2
-    gu, gw, gfc1, gnorm1, gfc2 = torch.ops.pointfusion._fkaconv_stats_backward.default(
+    gu, gw, gfc1, gnorm1, gfc2 = call_op(torch.ops.pointfusion._fkaconv_stats_backward.default,
         grad_mean, grad_m2, mean, u, w, idx, fc1, norm1, fc2)
     need = ctx.needs_input_grad
     return (gu if need[0] else None, gw if need[1] else None, None, gfc1 if need[3] else None,
@@ -369,7 +385,7 @@ def _aggregate_setup_context(ctx, inputs, output):
 
 def _aggregate_backward(ctx, grad_F):
     x, u, w, idx, fc1, norm1, fc2, norm2, fc3 = ctx.saved_tensors
-    grads = torch.ops.pointfusion._fkaconv_aggregate_backward.default(grad_F, x, u, w, idx, fc1, norm1, fc2,
+    grads = call_op(torch.ops.pointfusion._fkaconv_aggregate_backward.default, grad_F, x, u, w, idx, fc1, norm1, fc2,
                                                                       norm2, fc3)
     grads = list(grads[:3]) + [None] + list(grads[3:])  # idx has no gradient
     return tuple(g if need else None for g, need in zip(grads, ctx.needs_input_grad))

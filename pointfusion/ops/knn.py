@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from .. import _config, reference
-from ._common import check_lengths_values, register_autocast_fp32
+from ._common import call_op, check_lengths_values_all, register_autocast_fp32
 
 __all__ = ["KNN", "knn"]
 
@@ -55,9 +55,9 @@ def knn(queries: Tensor, points: Tensor, k: int, *, queries_lengths: Optional[Te
         return KNN(*reference.knn(queries, points, k, queries_lengths=queries_lengths,
                                   points_lengths=points_lengths))
     if _config.syncing_checks_active() and queries.dim() == 3 and points.dim() == 3:
-        check_lengths_values("knn", "queries_lengths", queries_lengths, queries.shape[1], "M")
-        check_lengths_values("knn", "points_lengths", points_lengths, points.shape[1], "N")
-    dist, idx = torch.ops.pointfusion.knn.default(queries, points, queries_lengths, points_lengths, k)
+        check_lengths_values_all("knn", [("queries_lengths", queries_lengths, queries.shape[1], "M"),
+                                         ("points_lengths", points_lengths, points.shape[1], "N")])
+    dist, idx = call_op(torch.ops.pointfusion.knn.default, queries, points, queries_lengths, points_lengths, k)
     return KNN(dist, idx)
 
 

@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 from .. import _config, reference
-from ._common import check_lengths_values, check_pix_values, image_size_arg, register_autocast_fp32
+from ._common import call_op, check_pix_values, image_size_arg, register_autocast_fp32
 
 __all__ = ["Projection", "SparseDepthMap", "project_points", "scale_intrinsics", "sparse_depth"]
 
@@ -79,21 +79,45 @@ def project_points(points: Tensor, intrinsics: Tensor, image_size: Sequence[int]
     if _config.use_reference():
         return Projection(*reference.project_points(points, intrinsics, (H, W), lengths=lengths,
                                                     extrinsics=extrinsics))
-    if _config.syncing_checks_active() and points.device.type != "cpu" and points.dim() == 3:
-        check_lengths_values("project_points", "lengths", lengths, points.shape[1], "N")
-        _check_camera_values(intrinsics, extrinsics)
+    if points.device.type != "cpu" and points.dim() == 3 and _config.syncing_checks_active():
+        _check_values(points, intrinsics, extrinsics, lengths)
     # the op returns its float outputs first (opcheck's autograd check sums the outputs into the first one's dtype)
-    uv, depth, pix = torch.ops.pointfusion.project_points.default(points, intrinsics, extrinsics, lengths, H, W)
+    uv, depth, pix = call_op(torch.ops.pointfusion.project_points.default, points, intrinsics, extrinsics, lengths,
+                              H, W)
     return Projection(pix, uv, depth)
 
 
-def _check_camera_values(intrinsics: Tensor, extrinsics: Optional[Tensor]) -> None:
-    """The value checks of csrc/projection.cpp (check_project_points_values_cpu) for accelerator tensors.
+def _check_values(points: Tensor, intrinsics: Tensor, extrinsics: Optional[Tensor],
+                  lengths: Optional[Tensor]) -> None:
+    """The value checks of csrc/projection.cpp (check_project_points_values_cpu) for accelerator tensors, with
+    one device sync: the lengths' range and the camera matrices travel to the host in one copy (as float64,
+    exact for lengths below 2^53) and are checked there (on the device, the determinant alone is a batched LU
+    launch, and each ``bool(...)`` would be another sync). Arguments on another device than the points are
+    left to the op's device check."""
+    dev = points.device
+    use_lengths = lengths is not None and lengths.numel() > 0 and lengths.device == dev
+    use_k = intrinsics.shape[-2:] == (3, 3) and intrinsics.is_floating_point() and intrinsics.device == dev
+    use_e = extrinsics is not None and extrinsics.is_floating_point() and extrinsics.device == dev
+    parts = ([torch.stack(torch.aminmax(lengths.detach())).to(torch.float64)] if use_lengths else []) \
+        + ([intrinsics.detach().reshape(-1).to(torch.float64)] if use_k else []) \
+        + ([extrinsics.detach().reshape(-1).to(torch.float64)] if use_e else [])
+    if not parts:
+        return
+    host = (parts[0] if len(parts) == 1 else torch.cat(parts)).cpu()
+    if use_lengths:
+        lo, hi = (int(v) for v in host[:2].tolist())
+        host = host[2:]
+        N = points.shape[1]
+        if lo < 0 or hi > N:
+            raise ValueError(f"pointfusion::project_points: lengths must lie in [0, N] = [0, {N}], "
+                             f"got values in [{lo}, {hi}]")
+    n_k = intrinsics.numel() if use_k else 0
+    _check_camera_values(host[:n_k].reshape(-1, 3, 3) if use_k else None, host[n_k:] if use_e else None)
 
-    The [B, 3, 3] matrices are copied to the host once and checked there: on the device, the determinant alone
-    is a batched LU launch, and each ``bool(...)`` would be another sync."""
-    if intrinsics.shape[-2:] == (3, 3) and intrinsics.is_floating_point():
-        K = intrinsics.detach().to("cpu", torch.float64).reshape(-1, 3, 3)
+
+def _check_camera_values(K: Optional[Tensor], extrinsics: Optional[Tensor]) -> None:
+    """Camera value checks on host float64 copies: K [B, 3, 3] finite and invertible, extrinsics finite."""
+    if K is not None:
         finite = torch.isfinite(K).flatten(1).all(1)
         if not bool(finite.all()):
             b = int((~finite).nonzero()[0, 0])
@@ -106,8 +130,7 @@ def _check_camera_values(intrinsics: Tensor, extrinsics: Optional[Tensor]) -> No
             b = int(singular.nonzero()[0, 0])
             raise ValueError(f"pointfusion::project_points: intrinsics must be invertible, got a singular matrix {b} "
                              f"(det = {float(det[b]):g})")
-    if extrinsics is not None and extrinsics.is_floating_point() and \
-            not bool(torch.isfinite(extrinsics.detach().cpu()).all()):
+    if extrinsics is not None and not bool(torch.isfinite(extrinsics).all()):
         raise ValueError("pointfusion::project_points: extrinsics must be finite")
 
 
@@ -184,7 +207,7 @@ def sparse_depth(pix: Tensor, depth: Tensor, image_size: Sequence[int], *, reduc
         return SparseDepthMap(*reference.sparse_depth(pix, depth, (H, W), reduce=reduce))
     if _config.syncing_checks_active():
         check_pix_values("sparse_depth", pix, H * W)
-    return SparseDepthMap(*torch.ops.pointfusion.sparse_depth.default(pix, depth, H, W, reduce))
+    return SparseDepthMap(*call_op(torch.ops.pointfusion.sparse_depth.default, pix, depth, H, W, reduce))
 
 
 # ---- fake kernels: the same checks as csrc/projection.cpp, then the output shapes ----------------------------------

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 from .. import _config, reference
-from ._common import check_pix_values, image_size_arg
+from ._common import call_op, check_pix_values, image_size_arg
 
 __all__ = ["scatter_to_image", "gather_from_image"]
 
@@ -45,7 +45,7 @@ def scatter_to_image(features: Tensor, pix: Tensor, image_size: Sequence[int], *
         return reference.scatter_to_image(features, pix, (H, W), reduce=reduce)
     if _config.syncing_checks_active():
         check_pix_values("scatter_to_image", pix, H * W)
-    return torch.ops.pointfusion.scatter_to_image.default(features, pix, H, W, reduce)
+    return call_op(torch.ops.pointfusion.scatter_to_image.default, features, pix, H, W, reduce)
 
 
 def gather_from_image(image: Tensor, pix: Tensor) -> Tensor:
@@ -70,7 +70,7 @@ def gather_from_image(image: Tensor, pix: Tensor) -> Tensor:
         return reference.gather_from_image(image, pix)
     if _config.syncing_checks_active() and image.dim() == 4:
         check_pix_values("gather_from_image", pix, image.shape[2] * image.shape[3])
-    return torch.ops.pointfusion.gather_from_image.default(image, pix)
+    return call_op(torch.ops.pointfusion.gather_from_image.default, image, pix)
 
 
 # ---- fake kernels: the same checks as csrc/scatter.cpp, then the output shapes -------------------------------------
@@ -162,7 +162,8 @@ def _scatter_backward(ctx, grad):
     pix, features, out = ctx.saved_tensors
     if not ctx.needs_input_grad[0]:
         return None, None, None, None, None
-    grad_features = torch.ops.pointfusion._scatter_to_image_backward.default(grad, pix, features, out, ctx.reduce)
+    grad_features = call_op(torch.ops.pointfusion._scatter_to_image_backward.default, grad, pix, features, out,
+                            ctx.reduce)
     return grad_features, None, None, None, None
 
 
@@ -182,9 +183,9 @@ def _scatter_backward_backward(ctx, gg):
     H, W = ctx.size
     if ctx.reduce == "max":
         ones = torch.ones((gg.shape[0], gg.shape[1], H, W), dtype=gg.dtype, device=gg.device)
-        gg = gg * torch.ops.pointfusion._scatter_to_image_backward.default(ones, pix, features, out, "max")
+        gg = gg * call_op(torch.ops.pointfusion._scatter_to_image_backward.default, ones, pix, features, out, "max")
     reduce = "mean" if ctx.reduce == "mean" else "sum"
-    return torch.ops.pointfusion.scatter_to_image.default(gg, pix, H, W, reduce), None, None, None, None
+    return call_op(torch.ops.pointfusion.scatter_to_image.default, gg, pix, H, W, reduce), None, None, None, None
 
 
 def _gather_setup_context(ctx, inputs, output):
@@ -197,7 +198,7 @@ def _gather_backward(ctx, grad):
     (pix,) = ctx.saved_tensors
     if not ctx.needs_input_grad[0]:
         return None, None
-    return torch.ops.pointfusion._gather_from_image_backward.default(grad, pix, *ctx.size), None
+    return call_op(torch.ops.pointfusion._gather_from_image_backward.default, grad, pix, *ctx.size), None
 
 
 def _gather_backward_setup_context(ctx, inputs, output):
@@ -209,7 +210,7 @@ def _gather_backward_backward(ctx, gg):
     (pix,) = ctx.saved_tensors
     if not ctx.needs_input_grad[0]:
         return None, None, None, None
-    return torch.ops.pointfusion.gather_from_image.default(gg, pix), None, None, None
+    return call_op(torch.ops.pointfusion.gather_from_image.default, gg, pix), None, None, None
 
 
 torch.library.register_autograd("pointfusion::scatter_to_image", _scatter_backward,
