@@ -50,7 +50,7 @@ PF_HOST_DEVICE inline int64_t densify_cell(double c, int64_t cs, int64_t G) {
 // Cell size (pixels) for N points in an H x W grid: about kPointsPerCell points per cell when they are spread
 // evenly; at least 1, at most max(H, W).
 inline int64_t densify_cell_size(int64_t H, int64_t W, int64_t N) {
-  constexpr double kPointsPerCell = 2.0;
+  constexpr double kPointsPerCell = 2.0;  // measured at 228x304 (500 / 20k / 100k points): 1, 2 and 3 are close
   const double area = double(H) * double(W) * kPointsPerCell / double(N > 0 ? N : 1);
   int64_t cs = int64_t(std::lround(std::sqrt(area)));
   const int64_t side = H > W ? H : W;
@@ -113,6 +113,7 @@ PF_HOST_DEVICE inline void densify_scan(const DensifyGrid<T>& g, int64_t p0, int
       const T ax = dx < T(0) ? -dx : dx, ay = dy < T(0) ? -dy : dy;
       sec = 2 * sec + int(ax < ay);
     }
+#if defined(__CUDA_ARCH__)
     const int64_t n = g.idx[p];
 #pragma unroll
     for (int s = 0; s < S; ++s) {  // static indices: the running best stays in registers on the GPU
@@ -122,6 +123,16 @@ PF_HOST_DEVICE inline void densify_scan(const DensifyGrid<T>& g, int64_t p0, int
         best.idx[s] = n;
       }
     }
+#else
+    if (d2 <= best.d2[sec]) {  // rare: most points lose on distance alone
+      const int64_t n = g.idx[p];
+      if (d2 < best.d2[sec] || n < best.idx[sec]) {
+        best.d2[sec] = d2;
+        best.z[sec] = g.z[p];
+        best.idx[sec] = n;
+      }
+    }
+#endif
   }
 }
 
@@ -142,31 +153,35 @@ PF_HOST_DEVICE inline void densify_pixel(const DensifyGrid<T>& g, int64_t i, int
   const unsigned all = (1u << S) - 1u;
   unsigned done = 0u;
   for (int64_t r = 0; done != all; ++r) {
-    // ---- visit ring r (the cells at Chebyshev distance r, clipped to the grid), skipping finished sectors
-    if (r == 0) {
-      const int64_t c = cy * GW + cx;
-      densify_scan<T, S>(g, g.cell_start[c], g.cell_start[c + 1], qj, qi, best);
-    } else {
-      const int64_t x0 = cx - r < 0 ? 0 : cx - r, x1 = cx + r >= GW ? GW - 1 : cx + r;
-      // rows above (dy < 0: quadrants 2, 3) and below (dy > 0: quadrants 0, 1): one contiguous range each
-      if (cy - r >= 0 && (densify_sector_mask<S>(0xCu) & ~done)) {
-        const int64_t row = (cy - r) * GW;
-        densify_scan<T, S>(g, g.cell_start[row + x0], g.cell_start[row + x1 + 1], qj, qi, best);
-      }
-      if (cy + r < GH && (densify_sector_mask<S>(0x3u) & ~done)) {
-        const int64_t row = (cy + r) * GW;
-        densify_scan<T, S>(g, g.cell_start[row + x0], g.cell_start[row + x1 + 1], qj, qi, best);
-      }
-      // columns left (dx < 0: quadrants 1, 3) and right (dx > 0: quadrants 0, 2), between those rows
-      const int64_t y0 = cy - r + 1 < 0 ? 0 : cy - r + 1, y1 = cy + r - 1 >= GH ? GH - 1 : cy + r - 1;
-      for (int side = 0; side < 2; ++side) {
-        const int64_t x = side == 0 ? cx - r : cx + r;
-        if (x < 0 || x >= GW || !(densify_sector_mask<S>(side == 0 ? 0xAu : 0x5u) & ~done)) continue;
-        if (densify_rect_count(g, x, x, y0, y1) == 0) continue;
-        for (int64_t y = y0; y <= y1; ++y) {
-          const int64_t c = y * GW + x;
-          densify_scan<T, S>(g, g.cell_start[c], g.cell_start[c + 1], qj, qi, best);
+    // ---- visit ring r (the cells at Chebyshev distance r, clipped to the grid). A cell is skipped when every sector
+    // its points can belong to is finished, or when it is farther than the best point of each of those sectors.
+    const int64_t x0 = cx - r < 0 ? 0 : cx - r, x1 = cx + r >= GW ? GW - 1 : cx + r;
+    const int64_t y0 = cy - r < 0 ? 0 : cy - r, y1 = cy + r >= GH ? GH - 1 : cy + r;
+    for (int64_t y = y0; y <= y1; ++y) {
+      const bool edge_row = y == cy - r || y == cy + r;
+      // quadrant bits of the cell's rows: above the pixel's cell dy < 0 (quadrants 2, 3), below dy > 0 (0, 1)
+      const unsigned qy = y < cy ? 0xCu : (y > cy ? 0x3u : 0xFu);
+      // the cell's distance to the pixel centre along v (0 in the pixel's own row of cells)
+      const double ey = y < cy ? double(i) - (double((y + 1) * cs) - 0.5)
+                               : (y > cy ? double(y * cs) - 0.5 - double(i) : 0.0);
+      for (int64_t x = x0; x <= x1; x += (edge_row || x1 == x0) ? 1 : (x1 - x0)) {
+        if (!edge_row && x != cx - r && x != cx + r) continue;
+        const unsigned qm = qy & (x < cx ? 0xAu : (x > cx ? 0x5u : 0xFu));
+        const unsigned sm = densify_sector_mask<S>(qm) & ~done;
+        if (sm == 0u) continue;
+        const int64_t c = y * GW + x;
+        const int64_t p0 = g.cell_start[c], p1 = g.cell_start[c + 1];
+        if (p0 == p1) continue;
+        if (r > 1) {
+          const double ex = x < cx ? double(j) - (double((x + 1) * cs) - 0.5)
+                                   : (x > cx ? double(x * cs) - 0.5 - double(j) : 0.0);
+          double bound = 0.0;
+#pragma unroll
+          for (int s = 0; s < S; ++s)
+            if ((sm >> s) & 1u) bound = double(best.d2[s]) > bound ? double(best.d2[s]) : bound;
+          if ((ex * ex + ey * ey) * (1.0 - 1e-6) > bound) continue;
         }
+        densify_scan<T, S>(g, p0, p1, qj, qi, best);
       }
     }
     // ---- which sectors are finished after this ring
