@@ -38,6 +38,8 @@ if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info(
   "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; finish; exit 1; }
 fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
+step "densify CUDA check"
+timeout 120 "$PY" scripts/densify_cuda_check.py 2>&1 | tee $L/densify_check.log | tail -12
 step "densify CUDA tests"
 timeout 150 "$PY" -m pytest -q -x -m cuda tests/test_densify.py > $L/test_densify.log 2>&1
 tail -4 $L/test_densify.log
