@@ -1,0 +1,407 @@
+"""pointfusion.ops.densify_uv / densify: the reference (hand-computed values, ties, edge cases), the kernels against
+it, scipy griddata (nearest: exact; linear: the fill's RMSE on synthetic frames), opcheck, compile, CPU/CUDA
+parity and every error message (C++ checks and fake kernel)."""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+import pointfusion
+from pointfusion import reference
+from pointfusion.ops import Densified, densify, densify_uv, project_points
+
+from conftest import CUDA_SKIP
+
+DENSIFY = torch.ops.pointfusion.densify.default
+
+
+def _cloud(B, N, H, W, dtype=torch.float32, device="cpu", margin=1.0, seed=0):
+    """Random (uv, depth) with some points outside the image (margin) and a few non-finite / non-positive."""
+    g = torch.Generator().manual_seed(seed)
+    uv = torch.rand(B, N, 2, generator=g, dtype=torch.float64) * torch.tensor([W + 2 * margin, H + 2 * margin],
+                                                                                dtype=torch.float64) - 0.5 - margin
+    z = torch.rand(B, N, generator=g, dtype=torch.float64) * 4 + 0.5
+    if N >= 8:
+        uv[:, 1, 0] = float("nan")
+        z[:, 2] = float("inf")
+        z[:, 3] = -1.0
+        z[:, 4] = 0.0
+    return uv.to(device, dtype), z.to(device, dtype)
+
+
+def _assert_matches_reference(uv, z, H, W, lengths=None, sectors=4, power=2.0):
+    out = densify_uv(uv, z, (H, W), lengths=lengths, sectors=sectors, power=power)
+    ref = reference.densify(uv.cpu(), z.cpu(), (H, W), lengths=None if lengths is None else lengths.cpu(),
+                            sectors=sectors, power=power)
+    B = uv.shape[0]
+    assert isinstance(out, Densified)
+    assert out.depth.shape == (B, 1, H, W) and out.distance.shape == (B, 1, H, W)
+    assert out.depth.dtype == uv.dtype and out.distance.dtype == uv.dtype
+    tol = 1e-12 if uv.dtype == torch.float64 else 2e-6
+    # the distance is that of the same nearest point: correctly rounded in both (at most an ulp apart on CUDA)
+    torch.testing.assert_close(out.distance.cpu(), ref[1], rtol=tol, atol=0)
+    torch.testing.assert_close(out.depth.cpu(), ref[0], rtol=tol * 5, atol=tol)
+
+
+def test_densify_kernels_registered():
+    name = "pointfusion::densify"
+    assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CPU")
+    if torch.cuda.is_available():
+        assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CUDA")
+    assert not pointfusion._config.reference_requested()
+
+
+# ---- the reference itself: hand-computed values ---------------------------------------------------------------------
+def test_reference_hand_computed():
+    uv = torch.tensor([[[0.0, 0.0], [4.0, 0.0]]])
+    z = torch.tensor([[1.0, 3.0]])
+    dense, dist = reference.densify(uv, z, (1, 5), sectors=4)
+    # pixel 1: d2 = 1 and 9, w = 1 and 1/9: (1 + 3/9) / (1 + 1/9) = 1.2; pixel 2: equal weights: 2
+    torch.testing.assert_close(dense[0, 0, 0], torch.tensor([1.0, 1.2, 2.0, 2.8, 3.0]))
+    assert torch.equal(dist[0, 0, 0], torch.tensor([0.0, 1.0, 2.0, 1.0, 0.0]))
+    dense1, _ = reference.densify(uv, z, (1, 5), sectors=1)  # nearest point only; pixel 2 ties: lower index
+    assert torch.equal(dense1[0, 0, 0], torch.tensor([1.0, 1.0, 1.0, 3.0, 3.0]))
+    # power 0: the mean of the sector nearests; at pixel 0 both points lie in sector 0 (dx >= 0), at pixel 4 not
+    dense0, _ = reference.densify(uv, z, (1, 5), sectors=4, power=0.0)
+    torch.testing.assert_close(dense0[0, 0, 0], torch.tensor([1.0, 2.0, 2.0, 2.0, 2.0]))
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=[pytest.mark.cuda, CUDA_SKIP])])
+def test_hand_computed_and_ties(device):
+    uv = torch.tensor([[[0.0, 0.0], [4.0, 0.0]]], device=device)
+    z = torch.tensor([[1.0, 3.0]], device=device)
+    out = densify_uv(uv, z, (1, 5))
+    torch.testing.assert_close(out.depth[0, 0, 0].cpu(), torch.tensor([1.0, 1.2, 2.0, 2.8, 3.0]))
+    assert torch.equal(out.distance[0, 0, 0].cpu(), torch.tensor([0.0, 1.0, 2.0, 1.0, 0.0]))
+    # ties go to the lower index, in either order of the points
+    assert torch.equal(densify_uv(uv, z, (1, 5), sectors=1).depth[0, 0, 0].cpu(), torch.tensor([1., 1, 1, 3, 3]))
+    assert torch.equal(densify_uv(uv.flip(1), z.flip(1), (1, 5), sectors=1).depth[0, 0, 0].cpu(),
+                       torch.tensor([1., 1, 3, 3, 3]))
+    # duplicates (same position, different depth): the first one wins in every sector
+    uvd = torch.tensor([[[2.0, 1.0], [2.0, 1.0], [2.0, 1.0]]], device=device)
+    zd = torch.tensor([[5.0, 1.0, 9.0]], device=device)
+    for sectors in (1, 4, 8):
+        assert torch.equal(densify_uv(uvd, zd, (3, 5), sectors=sectors).depth.cpu(), torch.full((1, 1, 3, 5), 5.0))
+    # equidistant points in one sector (both at dx >= 0, dy >= 0 of pixel (0, 0)): the lower index
+    uvs = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]], device=device)
+    assert float(densify_uv(uvs, torch.tensor([[2.0, 4.0]], device=device), (2, 2), sectors=4).depth[0, 0, 0, 0]) \
+        == 2.0
+    assert float(densify_uv(uvs.flip(1), torch.tensor([[2.0, 4.0]], device=device), (2, 2),
+                            sectors=4).depth[0, 0, 0, 0]) == 2.0
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=[pytest.mark.cuda, CUDA_SKIP])])
+def test_points_on_pixel_centres_are_reproduced(device):
+    H, W = 9, 13
+    g = torch.Generator().manual_seed(1)
+    pix = torch.randperm(H * W, generator=g)[:30]
+    uv = torch.stack([pix % W, pix // W], -1).double()[None].to(device)
+    z = (torch.rand(1, 30, generator=g, dtype=torch.float64) * 5 + 0.5).to(device)
+    for dtype in (torch.float32, torch.float64):
+        for sectors in (1, 4, 8):
+            out = densify_uv(uv.to(dtype), z.to(dtype), (H, W), sectors=sectors)
+            got = out.depth.view(-1)[pix.to(device)].cpu()
+            torch.testing.assert_close(got, z[0].cpu().to(dtype), rtol=1e-6, atol=0)
+            assert torch.equal(out.distance.view(-1)[pix.to(device)].cpu(), torch.zeros(30, dtype=dtype))
+
+
+# ---- kernels vs reference ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("sectors", [1, 4, 8])
+def test_densify_matches_reference(device, dtype, sectors):
+    cases = [(2, 60, 17, 23), (1, 5, 1, 1), (1, 7, 1, 19), (2, 9, 21, 1), (3, 200, 12, 40), (1, 1, 6, 6)]
+    for k, (B, N, H, W) in enumerate(cases):
+        uv, z = _cloud(B, N, H, W, dtype, device, seed=k)
+        lengths = torch.randint(0, N + 1, (B,), generator=torch.Generator().manual_seed(k)).to(device)
+        for power in (2.0, 1.0, 0.0, 3.5, 12.0):
+            _assert_matches_reference(uv, z, H, W, sectors=sectors, power=power)
+        _assert_matches_reference(uv, z, H, W, lengths=lengths, sectors=sectors)
+
+
+def test_densify_matches_reference_structured(device):
+    # patterns that stress the grid search: integer (pixel-centre) coordinates with many ties, points on cell and
+    # pixel edges (x.5), all points in one corner (empty sectors, long searches), LiDAR-like rows, many points
+    H, W = 24, 31
+    g = torch.Generator().manual_seed(3)
+    corner = torch.rand(1, 40, 2, generator=g) * torch.tensor([4.0, 3.0]) + torch.tensor([25.0, 19.0])
+    rows = torch.stack([torch.arange(60.0) / 2, torch.full((60,), 20.0)], -1)
+    rows = torch.cat([rows, rows + torch.tensor([0.25, -3.0])])[None]
+    grid_pts = torch.stack(torch.meshgrid(torch.arange(0.0, W, 3), torch.arange(0.0, H, 3), indexing="xy"), -1)
+    halves = torch.randint(0, 2 * W, (1, 80, 2), generator=g) / 2.0 - 0.5
+    halves[..., 1] = halves[..., 1].clamp(max=H - 1.0)
+    dense_pts = torch.rand(1, 3000, 2, generator=g) * torch.tensor([W, H]) - 0.5
+    for uv in (corner, rows, grid_pts.reshape(1, -1, 2), halves, dense_pts):
+        z = torch.rand(uv.shape[:2], generator=g) + 1.0
+        for sectors in (1, 4, 8):
+            _assert_matches_reference(uv.to(device), z.to(device), H, W, sectors=sectors)
+
+
+def test_densify_empty_inputs(device):
+    # N = 0, every point invalid, lengths 0: dense 0, distance inf; B = 0: empty outputs
+    for uv, z, L in [(torch.zeros(2, 0, 2), torch.zeros(2, 0), None),
+                     (torch.full((1, 3, 2), float("nan")), torch.ones(1, 3), None),
+                     (torch.rand(2, 4, 2), torch.ones(2, 4), torch.tensor([0, 0]))]:
+        out = densify_uv(uv.to(device), z.to(device), (3, 4), lengths=None if L is None else L.to(device))
+        assert torch.equal(out.depth.cpu(), torch.zeros(uv.shape[0], 1, 3, 4))
+        assert torch.equal(out.distance.cpu(), torch.full((uv.shape[0], 1, 3, 4), float("inf")))
+    out = densify_uv(torch.zeros(0, 5, 2, device=device), torch.zeros(0, 5, device=device), (3, 4))
+    assert out.depth.shape == (0, 1, 3, 4) and out.distance.shape == (0, 1, 3, 4)
+    # one cloud empty, the other not: independent
+    uv, z = _cloud(2, 30, 8, 9, device=device)
+    out = densify_uv(uv, z, (8, 9), lengths=torch.tensor([30, 0], device=device))
+    assert torch.equal(out.depth[1].cpu(), torch.zeros(1, 8, 9)) and (out.depth[0] > 0).all()
+    torch.testing.assert_close(out.depth[0], densify_uv(uv[:1], z[:1], (8, 9)).depth[0])
+
+
+def test_densify_validity_rule():
+    # the pixel area is [-0.5, W - 0.5) x [-0.5, H - 0.5): -0.5 is in, W - 0.5 is out
+    z = torch.tensor([[2.0]])
+    for u, v, inside in [(-0.5, 0.0, True), (3.5, 0.0, False), (3.4999, 2.4999, True), (0.0, -0.5001, False),
+                         (0.0, 2.5, False), (1.0, float("inf"), False)]:
+        out = densify_uv(torch.tensor([[[u, v]]]), z, (3, 4))
+        assert bool(out.distance.isfinite().all()) == inside, (u, v)
+    assert densify_uv(torch.tensor([[[1.0, 1.0]]]), torch.tensor([[-2.0]]), (3, 4)).distance.isinf().all()
+
+
+def test_densify_half_types_and_autocast():
+    uv, z = _cloud(2, 50, 10, 12, seed=5)
+    ref = densify_uv(uv, z, (10, 12))
+    for dtype in (torch.float16, torch.bfloat16):
+        out = densify_uv(uv.to(dtype), z.to(dtype), (10, 12))
+        assert out.depth.dtype == dtype and out.distance.dtype == dtype
+        want = densify_uv(uv.to(dtype).float(), z.to(dtype).float(), (10, 12))  # computed in float32
+        assert torch.equal(out.depth, want.depth.to(dtype)) and torch.equal(out.distance, want.distance.to(dtype))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = densify_uv(uv, z, (10, 12))
+    assert out.depth.dtype == torch.float32 and torch.equal(out.depth, ref.depth)
+
+
+def test_densify_no_gradient():
+    uv, z = _cloud(1, 20, 6, 7)
+    uv.requires_grad_()
+    z.requires_grad_()
+    out = densify_uv(uv, z, (6, 7))
+    assert not out.depth.requires_grad and not out.distance.requires_grad
+
+
+def test_densify_points_matches_projection():
+    B, N, H, W = 2, 300, 20, 26
+    g = torch.Generator().manual_seed(2)
+    pts = torch.randn(B, N, 3, generator=g) * torch.tensor([1.0, 0.8, 0.5]) + torch.tensor([0.0, 0.0, 3.0])
+    pts[0, :20, 2] = -1.0                                  # behind the camera: ignored
+    K = torch.tensor([[20.0, 0, 12.5], [0, 20.0, 9.5], [0, 0, 1]])
+    L = torch.tensor([300, 120])
+    out = densify(pts, K, (H, W), lengths=L, sectors=8, power=1.5)
+    proj = project_points(pts, K, (H, W), lengths=L)
+    want = densify_uv(proj.uv, proj.depth, (H, W), lengths=L, sectors=8, power=1.5)
+    assert torch.equal(out.depth, want.depth) and torch.equal(out.distance, want.distance)
+    assert torch.equal(densify(pts, K.expand(B, 3, 3), (H, W), lengths=L, sectors=8, power=1.5).depth, out.depth)
+    assert densify(pts.double(), K.double(), (H, W)).depth.dtype == torch.float64
+    assert densify(pts.half(), K, (H, W)).depth.dtype == torch.float16
+
+
+def test_use_reference_switch():
+    uv, z = _cloud(1, 30, 7, 9)
+    pointfusion.set_use_reference(True)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = densify_uv(uv, z, (7, 9))
+    finally:
+        pointfusion.set_use_reference(False)
+    torch.testing.assert_close(ref.depth, densify_uv(uv, z, (7, 9)).depth)
+
+
+# ---- scipy griddata --------------------------------------------------------------------------------------------------
+def test_one_sector_is_griddata_nearest():
+    scipy_interp = pytest.importorskip("scipy.interpolate")
+    H, W = 30, 41
+    g = torch.Generator().manual_seed(4)
+    uv = torch.rand(1, 120, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H]) - 0.5
+    z = torch.rand(1, 120, generator=g, dtype=torch.float64) + 1
+    out = densify_uv(uv, z, (H, W), sectors=1)
+    vv, uu = np.mgrid[0:H, 0:W]
+    want = scipy_interp.griddata(uv[0].numpy(), z[0].numpy(), (uu, vv), method="nearest")
+    np.testing.assert_array_equal(out.depth[0, 0].numpy(), want)     # random positions: no ties
+
+
+def test_rmse_within_10_percent_of_linear_on_synthetic_frames():
+    # the issue's accuracy goal: uniform points on synthetic frames, RMSE over every valid pixel of the frames
+    pytest.importorskip("scipy")
+    from pointfusion.baselines import densify_fill, linear_fill
+    from pointfusion.evaluate import _uvz
+    from pointfusion.training.config import DataConfig
+    from pointfusion.training.data import SyntheticFrames, draw_points
+
+    frames = SyntheticFrames(DataConfig(kind="indoor", image_size=(114, 152), shadows=False), split="test", num=4)
+    for n in (200, 500):
+        se_fill = se_lin = count = 0.0
+        for i in range(len(frames)):
+            f = frames[i]
+            uvz = _uvz(draw_points("uniform", f, n, torch.Generator().manual_seed(100 + i)), f["intrinsics"])
+            gt = f["depth"][0].numpy()
+            m = gt > 0
+            fill, lin = densify_fill(uvz, shape=gt.shape), linear_fill(uvz, shape=gt.shape)
+            se_fill += float(((fill - gt)[m] ** 2).sum())
+            se_lin += float(((lin - gt)[m] ** 2).sum())
+            count += float(m.sum())
+        ratio = math.sqrt(se_fill / count) / math.sqrt(se_lin / count)
+        print(f"{n} points: fill RMSE / linear RMSE = {ratio:.3f}")
+        assert ratio <= 1.10, (n, ratio)
+
+
+# ---- opcheck, compile -------------------------------------------------------------------------------------------------
+def test_densify_opcheck(device):
+    uv, z = _cloud(2, 40, 9, 11, device=device)
+    L = torch.tensor([40, 17], device=device)
+    for args in [(uv, z, L, 9, 11, 4, 2.0), (uv, z, None, 9, 11, 8, 1.0), (uv.double(), z.double(), None, 3, 5, 1,
+                                                                            2.0)]:
+        torch.library.opcheck(DENSIFY, args)
+
+
+def test_densify_compile_fullgraph(device):
+    uv, z = _cloud(2, 40, 9, 11, device=device)
+    K = torch.tensor([[10.0, 0, 5], [0, 10.0, 4], [0, 0, 1]], device=device)
+    pts = torch.randn(2, 50, 3, device=device) * 0.3 + torch.tensor([0.0, 0.0, 2.0], device=device)
+
+    def fn(uv, z, pts):
+        a = densify_uv(uv, z, (9, 11), sectors=8)
+        b = densify(pts, K, (9, 11))
+        return a.depth, a.distance, b.depth
+
+    eager = fn(uv, z, pts)
+    for dynamic in (False, True):
+        out = torch.compile(fn, fullgraph=True, backend="aot_eager", dynamic=dynamic)(uv, z, pts)
+        assert all(torch.equal(a, b) for a, b in zip(out, eager))
+    uv2, z2 = _cloud(3, 25, 9, 11, device=device, seed=9)
+    pts2 = pts[:1, :30]
+    out = torch.compile(fn, fullgraph=True, backend="aot_eager", dynamic=True)(uv2, z2, pts2)
+    assert all(torch.equal(a, b) for a, b in zip(out, fn(uv2, z2, pts2)))
+
+
+# ---- errors --------------------------------------------------------------------------------------------------------------
+def _uz(B=1, N=5):
+    return torch.rand(B, N, 2), torch.rand(B, N) + 1
+
+
+DENSIFY_ERRORS = [
+    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError,
+     r"uv must be \[B, N, 2\], got \[1, 5, 3\]"),
+    (lambda: (torch.rand(5, 2), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError, r"uv must be \[B, N, 2\]"),
+    (lambda: (torch.zeros(1, 5, 2, dtype=torch.int64), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError,
+     "uv must be float16, bfloat16, float32 or float64, got (Long|torch.int64)"),
+    (lambda: (_uz()[0], torch.rand(1, 4), None, 4, 4, 4, 2.0), RuntimeError,
+     r"depth must be \[B, N\] = \[1, 5\] like uv, got \[1, 4\]"),
+    (lambda: (_uz()[0], torch.rand(1, 5).double(), None, 4, 4, 4, 2.0), RuntimeError,
+     "uv and depth must have the same dtype, got (Float|torch.float32) and (Double|torch.float64)"),
+    (lambda: (*_uz(), torch.tensor([5], dtype=torch.int32), 4, 4, 4, 2.0), RuntimeError,
+     "lengths must be int64, got (Int|torch.int32)"),
+    (lambda: (*_uz(), torch.tensor([5, 5]), 4, 4, 4, 2.0), RuntimeError, r"lengths must be \[B\] = \[1\], got \[2\]"),
+    (lambda: (*_uz(), None, 0, 4, 4, 2.0), ValueError, r"image_size \(H, W\) must be positive, got \(0, 4\)"),
+    (lambda: (*_uz(), None, 4, -1, 4, 2.0), ValueError, r"image_size \(H, W\) must be positive, got \(4, -1\)"),
+    (lambda: (*_uz(), None, 4, 4, 3, 2.0), ValueError, "sectors must be 1, 4 or 8, got 3"),
+    (lambda: (*_uz(), None, 4, 4, 4, -1.0), ValueError, "power must be a finite number >= 0, got -1"),
+    (lambda: (*_uz(), None, 4, 4, 4, float("nan")), ValueError, "power must be a finite number >= 0, got nan"),
+    (lambda: (*_uz(), torch.tensor([6]), 4, 4, 4, 2.0), ValueError,
+     r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[6, 6\]"),
+    (lambda: (*_uz(), torch.tensor([-1]), 4, 4, 4, 2.0), ValueError,
+     r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[-1, -1\]"),
+]
+
+
+@pytest.mark.parametrize("case,exc,msg", DENSIFY_ERRORS)
+def test_densify_errors(case, exc, msg):
+    uv, z, L, H, W, sectors, power = case()
+    with pytest.raises(exc, match="pointfusion::densify: .*" + msg):
+        DENSIFY(uv, z, L, H, W, sectors, power)
+    with pytest.raises(exc, match="pointfusion::densify: .*" + msg):
+        densify_uv(uv, z, (H, W), lengths=L, sectors=sectors, power=power)
+
+
+@pytest.mark.parametrize("case,exc,msg", [c for c in DENSIFY_ERRORS if "lie in" not in c[2]])
+def test_densify_fake_kernel_errors(case, exc, msg):
+    # the fake kernel (torch.compile / meta) raises the same errors as the C++ checks
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    args = case()
+    with FakeTensorMode() as mode:
+        fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
+        with pytest.raises(exc, match="pointfusion::densify: .*" + msg):
+            DENSIFY(*fake)
+
+
+def test_densify_wrapper_errors():
+    uv, z = _uz()
+    with pytest.raises(ValueError, match=r"pointfusion::densify: image_size must be \(H, W\), got 5"):
+        densify_uv(uv, z, 5)
+    with pytest.raises(ValueError, match="pointfusion::densify: sectors must be 1, 4 or 8, got 4.0"):
+        densify_uv(uv, z, (4, 4), sectors=4.0)
+    with pytest.raises(ValueError, match="pointfusion::densify: power must be a finite number >= 0, got '2'"):
+        densify_uv(uv, z, (4, 4), power="2")
+    with pytest.raises(ValueError, match=r"pointfusion::densify: points must be a \[B, N, 3\] tensor, got \[1, 5, 2\]"):
+        densify(uv, torch.eye(3), (4, 4))
+    with pytest.raises(ValueError, match="pointfusion::project_points: intrinsics must be invertible"):
+        densify(torch.rand(1, 5, 3), torch.zeros(3, 3), (4, 4))
+
+
+# ---- CUDA ------------------------------------------------------------------------------------------------------------
+@CUDA_SKIP
+@pytest.mark.cuda
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_densify_cpu_cuda_parity(dtype):
+    # the same grid and search on both backends: the same point per sector, so identical distances and (up to the
+    # rounding of pow and of the weighted sum) identical depths, at every size and point count
+    for k, (B, N, H, W) in enumerate([(1, 500, 228, 304), (32, 200, 57, 76), (2, 20000, 114, 152),
+                                      (1, 100000, 228, 304), (3, 7, 1, 1), (2, 50, 15, 19), (4, 0, 5, 6)]):
+        uv, z = _cloud(B, N, H, W, dtype, seed=k)
+        L = torch.randint(0, N + 1, (B,), generator=torch.Generator().manual_seed(k))
+        for sectors in (1, 4, 8):
+            for lengths in (None, L):
+                cpu = densify_uv(uv, z, (H, W), lengths=lengths, sectors=sectors)
+                gpu = densify_uv(uv.cuda(), z.cuda(), (H, W), lengths=None if lengths is None else lengths.cuda(),
+                                 sectors=sectors)
+                assert torch.equal(gpu.distance.cpu(), cpu.distance)
+                tol = 1e-12 if dtype == torch.float64 else 2e-6
+                torch.testing.assert_close(gpu.depth.cpu(), cpu.depth, rtol=tol, atol=tol)
+        gpu = densify_uv(uv.cuda(), z.cuda(), (H, W), power=3.0)
+        torch.testing.assert_close(gpu.depth.cpu(), densify_uv(uv, z, (H, W), power=3.0).depth, rtol=1e-5, atol=1e-6)
+
+
+@CUDA_SKIP
+@pytest.mark.cuda
+def test_densify_cuda_errors_validation_and_determinism():
+    uv, z = _cloud(1, 30, 6, 8, device="cuda")
+    with pytest.raises(RuntimeError, match="pointfusion::densify: uv and depth must be on the same device"):
+        DENSIFY(uv, z.cpu(), None, 6, 8, 4, 2.0)
+    with pytest.raises(RuntimeError, match="pointfusion::densify: lengths must be on cuda"):
+        DENSIFY(uv, z, torch.tensor([30]), 6, 8, 4, 2.0)
+    with pytest.raises(ValueError, match=r"pointfusion::densify: lengths must lie in \[0, N\] = \[0, 30\]"):
+        densify_uv(uv, z, (6, 8), lengths=torch.tensor([31], device="cuda"))
+    with pointfusion.validation(False):  # unchecked lengths are clamped to [0, N], never out of bounds
+        out = densify_uv(uv, z, (6, 8), lengths=torch.tensor([99], device="cuda"))
+        assert torch.equal(out.distance.cpu(), densify_uv(uv.cpu(), z.cpu(), (6, 8)).distance)
+        out = densify_uv(uv, z, (6, 8), lengths=torch.tensor([-3], device="cuda"))
+        assert out.distance.isinf().all()
+    a, b = densify_uv(uv, z, (6, 8)), densify_uv(uv, z, (6, 8))
+    assert torch.equal(a.depth, b.depth) and torch.equal(a.distance, b.distance)
+    with torch.autocast("cuda", dtype=torch.bfloat16):
+        assert densify_uv(uv, z, (6, 8)).depth.dtype == torch.float32
+
+
+@CUDA_SKIP
+@pytest.mark.cuda
+def test_densify_cuda_graph_capture():
+    uv, z = _cloud(2, 500, 57, 76, device="cuda")
+    L = torch.tensor([500, 300], device="cuda")
+    want = densify_uv(uv, z, (57, 76), lengths=L)
+    torch.cuda.synchronize()
+    graph = torch.cuda.CUDAGraph()
+    with pointfusion.validation(False), torch.cuda.graph(graph):   # no host sync inside the op
+        out = densify_uv(uv, z, (57, 76), lengths=L)
+    graph.replay()
+    torch.cuda.synchronize()
+    assert torch.equal(out.depth, want.depth) and torch.equal(out.distance, want.distance)
