@@ -1,4 +1,5 @@
-"""Baselines without the model: densify sparse depth by interpolation or by IP-Basic-style morphology.
+"""Baselines without the model: densify sparse depth by interpolation, by IP-Basic-style morphology or by the
+library's own dense fill op (:func:`pointfusion.ops.densify_uv`).
 
 What a user without Point-Fusion would do with the same sparse input. Every baseline takes either
 
@@ -15,7 +16,8 @@ torch tensor on the input's device for torch input (computed on the CPU with num
 a baseline has no answer and returns ``None`` (report it as "n/a"). Sample values are reproduced exactly by
 :func:`nearest_fill` and :func:`linear_fill`, not by :func:`ipbasic_fill` (it blurs).
 
-Needs scipy (``pip install scipy``, or the ``baselines`` extra), imported when a baseline runs.
+Needs scipy (``pip install scipy``, or the ``baselines`` extra), imported when a baseline runs; :func:`densify_fill`
+needs only the compiled ops.
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["nearest_fill", "linear_fill", "ipbasic_fill", "BASELINES", "DIAMOND_KERNEL_5"]
+__all__ = ["nearest_fill", "linear_fill", "ipbasic_fill", "densify_fill", "BASELINES", "DIAMOND_KERNEL_5"]
 
 ArrayLike = Union[Tensor, np.ndarray]
 
@@ -263,9 +265,35 @@ def ipbasic_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, ma
     return _as_output(out, sparse)
 
 
+def densify_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, sectors: int = 4,
+                 power: float = 2.0) -> Optional[ArrayLike]:
+    """The dense fill op :func:`pointfusion.ops.densify_uv` (sector-nearest inverse-distance weighting) as a
+    baseline: per pixel the nearest sample in each of ``sectors`` angular sectors, weighted by distance^-power.
+
+    Args:
+        sparse: depth map [H, W] (0 = empty), or points [N, 3] as (u, v, depth) when ``shape`` is given; float,
+            numpy or torch (see the module docstring).
+        shape: (H, W) of the output for point input; None for a depth map.
+        sectors, power: of :func:`pointfusion.ops.densify_uv` (its defaults).
+
+    Returns:
+        float32 [H, W] depth (numpy, or torch on the input's device), or None without any usable sample. Samples
+        are reproduced exactly (to float32 rounding). Computed in float64 on the CPU.
+    """
+    from .ops import densify_uv
+
+    uv, depth, (H, W) = _samples("densify_fill", sparse, shape)
+    if len(depth) == 0:
+        return None
+    out = densify_uv(torch.from_numpy(uv)[None], torch.from_numpy(depth)[None], (H, W), sectors=sectors,
+                     power=power).depth[0, 0]
+    return _as_output(out.numpy(), sparse)
+
+
 BASELINES: dict[str, Callable[..., Optional[ArrayLike]]] = {
     "nearest": nearest_fill,
     "linear": linear_fill,
     "ipbasic": ipbasic_fill,
+    "fill": densify_fill,
 }
 """Name -> baseline; each is ``f(sparse, shape=None, **options) -> float32 [H, W] or None`` ("n/a")."""

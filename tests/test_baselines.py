@@ -186,3 +186,20 @@ def test_missing_scipy_message(monkeypatch):
     monkeypatch.setitem(sys.modules, "scipy", None)
     with pytest.raises(ImportError, match=r"baselines\.nearest_fill needs scipy: pip install scipy"):
         nearest_fill(np.ones((2, 2)))
+
+
+def test_fill_baseline_is_the_densify_op():
+    from pointfusion.baselines import densify_fill
+    from pointfusion.ops import densify_uv
+
+    pts = np.array([[2.0, 1.0, 3.0], [11.0, 7.0, 6.0], [4.0, 10.0, 9.0], [7.3, 3.6, 4.0],
+                    [11.0, 7.0, 8.0]])             # duplicate position: the nearer 6.0 is kept, as every baseline
+    out = densify_fill(pts, shape=(H, W))
+    want = densify_uv(torch.from_numpy(pts[:4, :2])[None], torch.from_numpy(pts[:4, 2])[None], (H, W)).depth[0, 0]
+    np.testing.assert_array_equal(out, want.numpy().astype(np.float32))
+    assert BASELINES["fill"] is densify_fill
+    # samples on pixel centres are reproduced; one point is constant; options pass through
+    assert out[1, 2] == 3.0 and out[7, 11] == 6.0 and out[10, 4] == 9.0
+    np.testing.assert_array_equal(densify_fill(np.array([[3.0, 4.0, 7.5]]), shape=(H, W)),
+                                  np.full((H, W), 7.5, np.float32))
+    np.testing.assert_array_equal(densify_fill(pts, shape=(H, W), sectors=1), nearest_fill(pts, shape=(H, W)))
