@@ -4,6 +4,7 @@ forward+backward (training, radius update included), in one process. Neighbourho
 benchmarked in bench_knn.py). Prints a table and writes benchmarks/results/fkaconv_<dev>.json.
 
     python benchmarks/bench_fkaconv.py --device cuda [--quick] [--out DIR] [--threads T]
+    python benchmarks/bench_fkaconv.py --device cuda --count-ops    # ops per call (host overhead), no timing
 
 Floor per row (fkaconv_spec §1.8): max(bytes / bandwidth, FLOPs / FP32 peak, launch), with the forward FLOPs
 B M [K (8 S^2 + 2 D S + 18 S + 15) + 2 S Cin (K + Cout)], forward+backward counted as 3x the forward, and the
@@ -109,14 +110,79 @@ def run(device: str, quick: bool, out_dir):
     write_json("fkaconv", device, rows, out_dir)
 
 
+_VIEWS = {"aten::" + n for n in ("reshape", "view", "unsqueeze", "squeeze", "transpose", "t", "permute", "expand",
+                                  "detach", "select", "slice", "as_strided", "alias", "resolve_conj", "resolve_neg",
+                                  "_unsafe_view", "expand_as", "view_as", "unbind", "split", "narrow", "lift_fresh",
+                                  "_reshape_alias", "flatten", "unflatten")}
+_NO_KERNEL = _VIEWS | {"aten::" + n for n in ("empty", "empty_strided", "empty_like", "new_empty", "new_empty_strided",
+                                               "resize_", "set_", "item", "_local_scalar_dense")}
+
+
+def count_ops(device: str) -> None:
+    """ATen/custom ops per call at B32 N=M=512 64->64 K16 (CPU profiler): top-level calls that compute (views and
+    no-op casts left out; what the Python side dispatches) and leaf ops that compute (about the kernels a GPU
+    launches), for an eval forward and a training forward+backward, with validation on and off."""
+    from torch.profiler import ProfilerActivity, profile
+
+    def ours(e):
+        return e.name.startswith(("aten::", "pointfusion::"))
+
+    def copies(e):
+        return any(c.name in ("aten::copy_", "aten::clone") or copies(c) for c in e.cpu_children)
+
+    def top_level(e):
+        p = e.cpu_parent
+        while p is not None:
+            if ours(p):
+                return False
+            p = p.cpu_parent
+        return True
+
+    def counts(fn):
+        fn()
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            fn()
+        evs = [e for e in prof.events() if ours(e)]
+        no_op = _VIEWS | {"aten::to", "aten::contiguous"}
+        top = [e for e in evs if top_level(e) and (e.name not in no_op or copies(e))]
+        leaves = [e for e in evs if not e.cpu_children and e.name not in _NO_KERNEL]
+        syncs = [e for e in evs if e.name == "aten::_local_scalar_dense"]
+        return len(top), len(leaves), len(syncs)
+
+    x, pos, support, idx = make_inputs(32, 512, 512, 16, 64, device)
+    torch.manual_seed(0)
+    conv = FKAConv(64, 64, S, neighbors=16).to(device)
+
+    def fwd():
+        conv.eval()
+        with torch.no_grad():
+            return conv(x, pos, support, idx)
+
+    def fwd_bwd():
+        conv.train()
+        xx = x.detach().requires_grad_()
+        conv(xx, pos, support, idx).sum().backward()
+
+    print(f"FKAConv B32 N=M=512 64->64 K16 on {device}: ops per call (top-level computing / leaf computing / "
+          f"item reads; CPU item reads are the C++ CPU kernels' own idx checks, not device syncs)")
+    for validation in (True, False):
+        with pointfusion.validation(validation):
+            for name, fn in (("eval forward", fwd), ("train forward+backward", fwd_bwd)):
+                print(f"  validation {'on ' if validation else 'off'} {name:24s} {'%d / %d / %d' % counts(fn)}")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--quick", action="store_true", help="two shapes only")
     ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
     ap.add_argument("--threads", type=int, default=None, help="CPU threads (default torch's)")
+    ap.add_argument("--count-ops", action="store_true", help="only count the ops one call runs (torch.profiler)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     _ = pointfusion.info()
-    run(args.device, args.quick, args.out)
+    if args.count_ops:
+        count_ops(args.device)
+    else:
+        run(args.device, args.quick, args.out)

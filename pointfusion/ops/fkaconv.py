@@ -206,15 +206,15 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
         if lengths is not None:
             table = torch.where(torch.arange(N + 1, device=dev) < lengths[:, None, None], table, float("nan"))
         if support is pos and support_lengths is lengths:  # the module's default: support = pos
-            support_ok = torch.isfinite(table[:, :, :M]).all(1)  # [B, M]
+            support_ok = _all_finite(table[:, :, :M], 1)  # [B, M]
         else:
-            support_ok = torch.isfinite(support).all(1)
+            support_ok = _all_finite(support, 1)
             if support_lengths is not None:
                 support_ok = support_ok & (torch.arange(M, device=dev) < support_lengths[:, None])
         idx_e = idx.clamp(-1, N).remainder(N + 1)  # [B, M, K] in [0, N]; -1 and out of range -> N
         nbr = torch.gather(table.transpose(1, 2), 1, idx_e.reshape(B, M * K, 1).expand(B, M * K, 3))
         nbr = nbr.reshape(B, M, K, 3)
-        entry_ok = torch.isfinite(nbr).all(3) & support_ok[:, :, None]  # [B, M, K]
+        entry_ok = _all_finite(nbr, 3) & support_ok[:, :, None]  # [B, M, K]
         idx_c = torch.where(entry_ok, idx_e, -1)
         n_valid = entry_ok.sum(2)  # [B, M]
         row_ok = n_valid > 0
@@ -271,6 +271,12 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
         out = out.to(out_dtype)
     new_radius = radius.detach().reshape(stored_radius.shape)
     return out, _as_dtype(new_radius, stored_radius.dtype)
+
+
+def _all_finite(t: Tensor, dim: int) -> Tensor:
+    """``torch.isfinite(t).all(dim)`` in two kernels instead of five (isfinite is abs, ==, != and a product):
+    t * 0 is 0 exactly for finite t and NaN for inf and NaN."""
+    return (t.detach() * 0 == 0).all(dim)
 
 
 def _as_dtype(t: Optional[Tensor], dtype: torch.dtype) -> Optional[Tensor]:
