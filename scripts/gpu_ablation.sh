@@ -5,14 +5,14 @@
 # main real validation set) and the synthetic test split. The winner (lowest mean RMSE on tum_fr1_rpy) comes back
 # as float32 shards; everything else as logs.tar.gz.
 # Two phases, so that each fits one 10-minute call (the second on the machine still warm from the first):
-#   PHASE=train (default): build, densify CUDA tests and benchmark, train; the "fill" variant comes back as float32
+#   PHASE=train (default): build, densify CUDA tests and benchmark, train; the "refine" variant (the new default) comes back as float32
 #   shards (so that a machine given back in between loses nothing essential). PHASE=eval: evaluate and pick.
 # Usage: [PHASE=eval] scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON_SAMPLES [VARIANTS]   (VARIANTS: comma-separated)
 set -uo pipefail
 OUT=${1:?usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON [VARIANTS]}
 MIN=${2:?minutes}
 HOR=${3:?horizon samples}
-VARIANTS=${4:-paper,fill,fill_noguide,fill_nol1}
+VARIANTS=${4:-paper,refine,refine_noguide,refine_nol1}
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 export PYTHONUNBUFFERED=1
@@ -25,11 +25,11 @@ finish() { tar -czf "$OUT/ablation_${PHASE}_logs.tar.gz" -C $L --exclude='*.pt' 
 
 declare -A V
 V[paper]="--set model.preset=paper --set optim.schedule=paper --set optim.lr=1.2e-4 --set loss.l1=0 --set data.points_focus_fraction=0 --set data.points_max=1000 --set optim.grad_clip=0"
-V[fill]=""
-V[fill_noguide]="--set model.guidance=false --set model.point_depth_feature=false"
-V[fill_nol1]="--set loss.l1=0"
-V[fill_s8]="--set model.fill_sectors=8"
-V[fill_lr2]="--set optim.lr=2e-3"
+V[refine]=""
+V[refine_noguide]="--set model.guidance=false --set model.point_depth_feature=false"
+V[refine_nol1]="--set loss.l1=0"
+V[refine_s8]="--set model.fill_sectors=8"
+V[refine_lr2]="--set optim.lr=2e-3"
 
 IFS=, read -ra NAMES <<< "$VARIANTS"
 if [ "$PHASE" = train ]; then
@@ -55,7 +55,7 @@ for n in "${NAMES[@]}"; do
 done
 wait
 for n in "${NAMES[@]}"; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done
-ck=$(ls -d $L/fill/checkpoints/step_* 2> /dev/null | tail -1)
+ck=$(ls -d $L/refine/checkpoints/step_* 2> /dev/null | tail -1)
 [ -n "$ck" ] && cp "$ck"/model*.pt "$ck"/model.index.json "$ck"/config.json "$OUT"/
 finish
 exit 0
@@ -63,14 +63,15 @@ fi
 
 step "eval"
 S=${DATA:-.gpu_data}
-EV_TUM=(--data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --counts 32,200,500 --patterns uniform,sfm)
-EV_SYN=(--data synthetic --samples 16 --counts 0,2,32,200,500,1000 --patterns uniform,sfm)
+DEV=${EVAL_DEVICE:-cuda}
+EV_TUM=(--data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --counts 32,200,500 --patterns uniform,sfm ${EVAL_TUM_EXTRA:-})
+EV_SYN=(--data synthetic --samples ${SYN_SAMPLES:-16} --counts 0,2,32,200,500,1000 --patterns uniform,sfm ${EVAL_SYN_EXTRA:-})
 "$PY" -m pointfusion eval --no-model "${EV_TUM[@]}" --out $L/eval/tum/baselines > $L/eval_tum_baselines.log 2>&1 &
 "$PY" -m pointfusion eval --no-model "${EV_SYN[@]}" --out $L/eval/syn/baselines > $L/eval_syn_baselines.log 2>&1 &
 for n in "${NAMES[@]}"; do
-  ( "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device cuda "${EV_TUM[@]}" --out $L/eval/tum/$n \
+  ( "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device $DEV "${EV_TUM[@]}" --out $L/eval/tum/$n \
       > $L/eval_tum_$n.log 2>&1
-    "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device cuda "${EV_SYN[@]}" --out $L/eval/syn/$n \
+    "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device $DEV "${EV_SYN[@]}" --out $L/eval/syn/$n \
       > $L/eval_syn_$n.log 2>&1 ) &
 done
 wait
