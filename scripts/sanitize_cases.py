@@ -120,6 +120,39 @@ def fkaconv_cases():
         yield f"fkaconv B{B} N{N} M{M} K{K} Cin{Cin} {str(dtype)[6:]}", check
 
 
+def densify_cases():
+    """(name, check) pairs over the densify kernel paths: sectors 1/4/8, float32/64, ragged and out-of-range
+    lengths (validation off: clamped), empty clouds, 1x1 and 1xW grids, many points per cell, points outside the
+    image and non-finite; compared with the CPU kernel (the same points chosen: equal distances)."""
+    from pointfusion.ops import densify_uv
+
+    g = torch.Generator().manual_seed(2)
+    for B, N, H, W, sectors, dtype in [(2, 300, 23, 31, 4, torch.float32), (1, 50, 1, 40, 8, torch.float32),
+                                       (3, 9, 1, 1, 1, torch.float64), (2, 5000, 12, 17, 8, torch.float64),
+                                       (2, 0, 4, 5, 4, torch.float32), (1, 40, 57, 76, 1, torch.float32)]:
+        def check(B=B, N=N, H=H, W=W, sectors=sectors, dtype=dtype):
+            uv = (torch.rand(B, N, 2, generator=g, dtype=dtype) * torch.tensor([W + 2.0, H + 2.0], dtype=dtype)
+                  - 1.5)
+            z = torch.rand(B, N, generator=g, dtype=dtype) + 0.5
+            if N > 3:
+                uv[0, 1, 0] = float("nan")
+                z[0, 2] = -1.0
+            L = torch.randint(0, N + 1, (B,), generator=g)
+            cpu = densify_uv(uv, z, (H, W), lengths=L, sectors=sectors, power=1.5)
+            gpu = densify_uv(uv.cuda(), z.cuda(), (H, W), lengths=L.cuda(), sectors=sectors, power=1.5)
+            with pointfusion.validation(False):  # lengths past N and below 0: clamped by the kernel
+                bad = torch.full((B,), N + 7, dtype=torch.int64)
+                if B > 1:
+                    bad[1] = -4
+                clamped = densify_uv(uv.cuda(), z.cuda(), (H, W), lengths=bad.cuda(), sectors=sectors)
+            want = densify_uv(uv, z, (H, W), lengths=bad.clamp(0, N), sectors=sectors)
+            torch.cuda.synchronize()
+            return (torch.equal(gpu.distance.cpu(), cpu.distance) and torch.equal(clamped.distance.cpu(), want.distance)
+                    and torch.allclose(gpu.depth.cpu(), cpu.depth, rtol=1e-5, atol=1e-6))
+
+        yield f"densify B{B} N{N} {H}x{W} sectors{sectors} {str(dtype)[6:]}", check
+
+
 def main() -> int:
     failures = 0
     for name, (q, p, k, ql, pl) in knn_cases():
@@ -140,6 +173,10 @@ def main() -> int:
     torch.cuda.synchronize()
     print(f"ok   knn backward, info: {pointfusion.info()['backends']}")
     for name, check in fkaconv_cases():
+        ok = check()
+        print(f"{'ok  ' if ok else 'FAIL'} {name}")
+        failures += not ok
+    for name, check in densify_cases():
         ok = check()
         print(f"{'ok  ' if ok else 'FAIL'} {name}")
         failures += not ok

@@ -109,7 +109,7 @@ def test_points_on_pixel_centres_are_reproduced(device):
             assert torch.equal(out.distance.view(-1)[pix.to(device)].cpu(), torch.zeros(30, dtype=dtype))
 
 
-# ---- kernels vs reference ---------------------------------------------------------------------------------------------
+# ---- kernels vs reference --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("sectors", [1, 4, 8])
 def test_densify_matches_reference(device, dtype, sectors):
@@ -254,7 +254,7 @@ def test_rmse_within_10_percent_of_linear_on_synthetic_frames():
         assert ratio <= 1.10, (n, ratio)
 
 
-# ---- opcheck, compile -------------------------------------------------------------------------------------------------
+# ---- opcheck, compile ------------------------------------------------------------------------------------------------
 def test_densify_opcheck(device):
     uv, z = _cloud(2, 40, 9, 11, device=device)
     L = torch.tensor([40, 17], device=device)
@@ -283,7 +283,7 @@ def test_densify_compile_fullgraph(device):
     assert all(torch.equal(a, b) for a, b in zip(out, fn(uv2, z2, pts2)))
 
 
-# ---- errors --------------------------------------------------------------------------------------------------------------
+# ---- errors ----------------------------------------------------------------------------------------------------------
 def _uz(B=1, N=5):
     return torch.rand(B, N, 2), torch.rand(B, N) + 1
 

@@ -1,10 +1,20 @@
 // CPU kernel of pointfusion::densify and its registration. Per cloud, the valid points are bucketed into a uniform
 // grid of cells (a stable counting sort, so each cell keeps its points in index order) with a table of cell counts
 // for rectangle sums; then every pixel runs the exact ring search of densify_common.h, parallel over pixels.
+//
+// Threads: at::parallel_for runs serially in this extension (it is built without -fopenmp, and ATen's OpenMP
+// backend compiles its parallel region only under _OPENMP), so the work is spread with parallel_chunks below over
+// ATen's inter-op thread pool, with at most at::get_num_threads() workers (torch.set_num_threads applies).
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
+#include <atomic>
+#include <condition_variable>
+#include <functional>
+#include <memory>
+#include <mutex>
 #include <vector>
 
 #include "pointfusion/checks.h"
@@ -13,6 +23,48 @@
 
 namespace pointfusion {
 namespace {
+
+struct ChunkState {
+  std::atomic<int64_t> next{0};
+  std::atomic<int64_t> finished{0};
+  std::mutex mutex;
+  std::condition_variable cv;
+};
+
+// f(begin, end) over [0, n) in chunks of `chunk`, on the calling thread and up to at::get_num_threads() - 1 tasks
+// of ATen's inter-op pool, claiming chunks from a shared counter. The caller waits for the chunks, not for the
+// tasks: a task that starts late finds no chunk left and returns without touching f (so a busy pool can neither
+// deadlock the call nor outlive its data). Each element is written by exactly one chunk: deterministic.
+template <typename F>
+void parallel_chunks(int64_t n, int64_t chunk, const F& f) {
+  if (n <= 0) return;
+  const int64_t chunks = (n + chunk - 1) / chunk;
+  const int64_t workers = std::min<int64_t>(at::get_num_threads(), chunks);
+  if (workers <= 1 || at::in_parallel_region()) {
+    f(0, n);
+    return;
+  }
+  auto state = std::make_shared<ChunkState>();
+  const std::function<void(int64_t)> body = [&f, n, chunk](int64_t c) {
+    f(c * chunk, std::min(n, (c + 1) * chunk));
+  };
+  const std::function<void(int64_t)>* bodyp = &body;
+  auto work = [state, chunks, bodyp]() {
+    for (;;) {
+      const int64_t c = state->next.fetch_add(1);
+      if (c >= chunks) return;
+      (*bodyp)(c);
+      if (state->finished.fetch_add(1) + 1 == chunks) {
+        std::lock_guard<std::mutex> lock(state->mutex);
+        state->cv.notify_all();
+      }
+    }
+  };
+  for (int64_t w = 1; w < workers; ++w) at::launch(work);
+  work();
+  std::unique_lock<std::mutex> lock(state->mutex);
+  state->cv.wait(lock, [&] { return state->finished.load() == chunks; });
+}
 
 template <typename T, int S>
 void densify_cpu_impl(const T* uv,              // [B, N, 2]
@@ -26,7 +78,7 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
   std::vector<T> su(B * N), sv(B * N), sz(B * N);
   std::vector<int64_t> sidx(B * N), cell_start(B * (cells + 1)), counts(B * ccount), cell_of(B * N);
   // ---- the grids, one cloud at a time (parallel over clouds)
-  at::parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+  parallel_chunks(B, 1, [&](int64_t b0, int64_t b1) {
     for (int64_t b = b0; b < b1; ++b) {
       const int64_t len = lengths == nullptr ? N : lengths[b];
       int64_t* start = cell_start.data() + b * (cells + 1);
@@ -61,9 +113,9 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
       }
     }
   });
-  // ---- every pixel (parallel over pixels of all clouds)
+  // ---- every pixel (parallel over rows of pixels of all clouds; a chunk is ~7 rows of a 228x304 image)
   const int64_t P = H * W;
-  at::parallel_for(0, B * P, 256, [&](int64_t begin, int64_t end) {
+  parallel_chunks(B * P, 2048, [&](int64_t begin, int64_t end) {
     for (int64_t k = begin; k < end; ++k) {
       const int64_t b = k / P, p = k - b * P;
       const DensifyGrid<T> g{su.data(), sv.data(), sz.data(), sidx.data(), cell_start.data() + b * (cells + 1),
