@@ -2,7 +2,7 @@
 model's difference in %) per evaluation set, from the ``pointfusion eval`` results copied to
 benchmarks/results/quality_<set>.json.
 
-    python scripts/quality_summary.py [--counts 2,32,200,500]
+    python scripts/quality_summary.py [--counts 2,32,200,500] [--model default] [--against linear]
 """
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import json
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
-NAMES = {"synthetic_uniform": "synthetic test split (mixed, ~25% outdoor)",
+NAMES = {"synthetic": "synthetic test split (mixed, ~25% outdoor)", "tum_fr1_rpy": "TUM RGB-D fr1/rpy (real, Kinect)",
+         "tum_fr2_desk": "TUM RGB-D fr2/desk", "synthetic_uniform": "synthetic test split (mixed, ~25% outdoor)",
          "synthetic_patterns": "synthetic test split (mixed)",
          "synthetic_indoor": "synthetic test, indoor",
          "synthetic_outdoor": "synthetic test, outdoor", "tum": "TUM RGB-D (fr2 desk)",
@@ -23,6 +24,8 @@ ORDER = list(NAMES)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", default="2,32,200,500")
+    ap.add_argument("--model", default="pointfusion", help="the model's method name in the results")
+    ap.add_argument("--against", default="linear", help="the baseline to compare with")
     args = ap.parse_args()
     counts = args.counts.split(",")
     print("| set | frames | pattern | " + " | ".join(f"{c} points" for c in counts) + " |")
@@ -35,7 +38,7 @@ def main() -> None:
         for pattern, by_method in r["metrics"].items():
             cells = []
             for c in counts:
-                model, lin = by_method.get("pointfusion", {}).get(c), by_method.get("linear", {}).get(c)
+                model, lin = by_method.get(args.model, {}).get(c), by_method.get(args.against, {}).get(c)
                 if not model or not lin or model["rmse"] is None or lin["rmse"] is None:
                     cells.append("")
                     continue
