@@ -9,7 +9,7 @@ from ._loader import build_facts
 
 OPS = ("knn", "project_points", "sparse_depth", "scatter_to_image", "_scatter_to_image_backward", "gather_from_image",
        "_gather_from_image_backward", "fkaconv_stats", "_fkaconv_stats_backward", "fkaconv_aggregate",
-       "_fkaconv_aggregate_backward")
+       "_fkaconv_aggregate_backward", "densify")
 
 
 def _kernels(op: str) -> list[str]:
