@@ -17,7 +17,7 @@ import copy
 
 import torch
 
-from common import Row, floor_ms, measure, print_table, write_json
+from common import Row, floor_ms, measure, print_table, sync, write_json
 
 import pointfusion
 from pointfusion import reference
@@ -138,16 +138,28 @@ def count_ops(device: str) -> None:
             p = p.cpu_parent
         return True
 
+    cuda = device == "cuda"
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+
     def counts(fn):
         fn()
-        with profile(activities=[ProfilerActivity.CPU]) as prof:
+        sync(device)
+        with profile(activities=activities) as prof:
             fn()
-        evs = [e for e in prof.events() if ours(e)]
+            sync(device)
+        every = list(prof.events())
+        evs = [e for e in every if ours(e)]
         no_op = _VIEWS | {"aten::to", "aten::contiguous"}
         top = [e for e in evs if top_level(e) and (e.name not in no_op or copies(e))]
         leaves = [e for e in evs if not e.cpu_children and e.name not in _NO_KERNEL]
         syncs = [e for e in evs if e.name == "aten::_local_scalar_dense"]
-        return len(top), len(leaves), len(syncs)
+        out = f"{len(top)} / {len(leaves)} / {len(syncs)}"
+        if cuda:  # the kernels actually launched, and the host waits (the profiler's own final sync left out)
+            launches = [e for e in every if e.name in ("cudaLaunchKernel", "cudaLaunchKernelExC", "cuLaunchKernel",
+                                                       "cuLaunchKernelEx")]
+            waits = [e for e in every if "Synchronize" in e.name or e.name.startswith("cudaMemcpy")]
+            out += f"; CUDA kernel launches {len(launches)}, sync/memcpy calls {len(waits) - 1}"
+        return out
 
     x, pos, support, idx = make_inputs(32, 512, 512, 16, 64, device)
     torch.manual_seed(0)
@@ -168,7 +180,7 @@ def count_ops(device: str) -> None:
     for validation in (True, False):
         with pointfusion.validation(validation):
             for name, fn in (("eval forward", fwd), ("train forward+backward", fwd_bwd)):
-                print(f"  validation {'on ' if validation else 'off'} {name:24s} {'%d / %d / %d' % counts(fn)}")
+                print(f"  validation {'on ' if validation else 'off'} {name:24s} {counts(fn)}")
 
 
 if __name__ == "__main__":
