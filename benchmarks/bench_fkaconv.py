@@ -144,9 +144,8 @@ def count_ops(device: str) -> None:
     def counts(fn):
         fn()
         sync(device)
-        with profile(activities=activities) as prof:
+        with profile(activities=activities) as prof:  # no sync inside: every host wait counted is the call's
             fn()
-            sync(device)
         every = list(prof.events())
         evs = [e for e in every if ours(e)]
         no_op = _VIEWS | {"aten::to", "aten::contiguous"}
@@ -154,11 +153,11 @@ def count_ops(device: str) -> None:
         leaves = [e for e in evs if not e.cpu_children and e.name not in _NO_KERNEL]
         syncs = [e for e in evs if e.name == "aten::_local_scalar_dense"]
         out = f"{len(top)} / {len(leaves)} / {len(syncs)}"
-        if cuda:  # the kernels actually launched, and the host waits (the profiler's own final sync left out)
+        if cuda:  # the kernels launched, and the host waits (synchronize / memcpy calls)
             launches = [e for e in every if e.name in ("cudaLaunchKernel", "cudaLaunchKernelExC", "cuLaunchKernel",
                                                        "cuLaunchKernelEx")]
             waits = [e for e in every if "Synchronize" in e.name or e.name.startswith("cudaMemcpy")]
-            out += f"; CUDA kernel launches {len(launches)}, sync/memcpy calls {len(waits) - 1}"
+            out += f"; CUDA kernel launches {len(launches)}, sync/memcpy calls {len(waits)}"
         return out
 
     x, pos, support, idx = make_inputs(32, 512, 512, 16, 64, device)
