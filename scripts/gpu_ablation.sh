@@ -32,7 +32,7 @@ V[refine_s8]="--set model.fill_sectors=8"
 V[refine_lr2]="--set optim.lr=2e-3"
 
 IFS=, read -ra NAMES <<< "$VARIANTS"
-if [ "$PHASE" = train ]; then
+if [ "$PHASE" = train ] || [ "$PHASE" = all ]; then
 if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info()['backends'])" 2> /dev/null; then
   step build
   "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; finish; exit 1; }
@@ -53,22 +53,30 @@ for n in "${NAMES[@]}"; do
   "$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/$n --max-minutes "$MIN" \
     --set optim.horizon_samples="$HOR" --set checkpoint.training_state=true ${V[$n]} > $L/$n.train.log 2>&1 &
 done
+if [ -n "${WITH_SMALL:-}" ]; then  # the small model (make demo's) from scratch beside them, same minutes
+  "$PY" -m pointfusion train --config configs/small.toml --output-dir $L/small --max-minutes "$MIN" \
+    --set data.render_device=train --set data.num_workers=0 --set data.image_size=228,304 --set batch_size=32 \
+    --set data.shadows=true --set optim.horizon_samples="$HOR" --set validate=false --set progress=false \
+    --set tensorboard=false --set checkpoint.keep_last=1 > $L/small.train.log 2>&1 &
+fi
 wait
-for n in "${NAMES[@]}"; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done
+for n in "${NAMES[@]}" small; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done
 ck=$(ls -d $L/refine/checkpoints/step_* 2> /dev/null | tail -1)
 [ -n "$ck" ] && cp "$ck"/model*.pt "$ck"/model.index.json "$ck"/config.json "$OUT"/
-finish
-exit 0
+cks=$(ls -d $L/small/checkpoints/step_* 2> /dev/null | tail -1)
+[ -n "$cks" ] && tar -cf "$OUT/small_ckpt.tar" -C "$cks" model.pt model.index.json config.json
+if [ "$PHASE" = train ]; then finish; exit 0; fi
 fi
 
 step "eval"
+EVN=("${NAMES[@]}"); [ -d $L/small ] && EVN+=(small)
 S=${DATA:-.gpu_data}
 DEV=${EVAL_DEVICE:-cuda}
 EV_TUM=(--data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --counts 32,200,500 --patterns uniform,sfm ${EVAL_TUM_EXTRA:-})
 EV_SYN=(--data synthetic --samples ${SYN_SAMPLES:-16} --counts 0,2,32,200,500,1000 --patterns uniform,sfm ${EVAL_SYN_EXTRA:-})
 "$PY" -m pointfusion eval --no-model "${EV_TUM[@]}" --out $L/eval/tum/baselines > $L/eval_tum_baselines.log 2>&1 &
 "$PY" -m pointfusion eval --no-model "${EV_SYN[@]}" --out $L/eval/syn/baselines > $L/eval_syn_baselines.log 2>&1 &
-for n in "${NAMES[@]}"; do
+for n in "${EVN[@]}"; do
   ( "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device $DEV "${EV_TUM[@]}" --out $L/eval/tum/$n \
       > $L/eval_tum_$n.log 2>&1
     "$PY" -m pointfusion eval --checkpoint $L/$n --no-baselines --device $DEV "${EV_SYN[@]}" --out $L/eval/syn/$n \
@@ -76,7 +84,7 @@ for n in "${NAMES[@]}"; do
 done
 wait
 for set in tum syn; do
-  args=(); for n in "${NAMES[@]}"; do args+=("$n=$L/eval/$set/$n/results.json"); done
+  args=(); for n in "${EVN[@]}"; do args+=("$n=$L/eval/$set/$n/results.json"); done
   "$PY" scripts/merge_eval.py --out $L/eval/$set "${args[@]}" "baselines=$L/eval/$set/baselines/results.json" \
     && sed -n '1,200p' $L/eval/$set/results.md | grep -A12 "RMSE"
 done
@@ -94,4 +102,6 @@ PYEOF
 )
 step "winner on tum_fr1_rpy: $best"
 echo "$best" > $L/winner
+ck=$(ls -d $L/$best/checkpoints/step_* 2> /dev/null | tail -1)
+[ -n "$ck" ] && [ "$PHASE" = all ] && rm -f "$OUT"/model*.pt && cp "$ck"/model*.pt "$ck"/model.index.json "$ck"/config.json "$OUT"/
 finish
