@@ -40,12 +40,14 @@ fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
 step "densify CUDA check"
 timeout 120 "$PY" scripts/densify_cuda_check.py 2>&1 | tee $L/densify_check.log | tail -12
+if [ -z "${SKIP_TESTS:-}" ]; then
 step "densify CUDA tests"
 timeout 150 "$PY" -m pytest -q -x -m cuda tests/test_densify.py > $L/test_densify.log 2>&1
 tail -4 $L/test_densify.log
 step "bench_densify"
 timeout 90 "$PY" benchmarks/bench_densify.py --device cuda --out $L > $L/bench_densify.log 2>&1 || echo "bench_densify failed"
 tail -25 $L/bench_densify.log
+fi
 
 step "train ${VARIANTS} for $MIN min each, concurrently"
 for n in "${NAMES[@]}"; do
