@@ -7,6 +7,7 @@ docs/ops_densify.md). Pixel convention of every pointfusion op: pixel centres si
 from __future__ import annotations
 
 import math
+import operator
 from typing import NamedTuple, Optional, Sequence
 
 import torch
@@ -70,8 +71,12 @@ def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths:
         check_lengths_values("densify", "lengths", lengths, uv.shape[1], "N")
     if isinstance(power, bool) or not isinstance(power, (int, float)):
         raise ValueError(f"{_OP}: power must be a finite number >= 0, got {power!r}")
-    if isinstance(sectors, bool) or not isinstance(sectors, int):
-        raise ValueError(f"{_OP}: sectors must be 1, 4 or 8, got {sectors!r}")
+    try:
+        if isinstance(sectors, bool):
+            raise TypeError
+        sectors = operator.index(sectors)                  # int, numpy and 0-dim torch integers
+    except TypeError:
+        raise ValueError(f"{_OP}: sectors must be 1, 4 or 8, got {sectors!r}") from None
     with torch.no_grad():
         dense, dist = torch.ops.pointfusion.densify.default(uv.detach(), depth.detach(), lengths, H, W, sectors,
                                                             float(power))
