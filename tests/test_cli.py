@@ -166,7 +166,7 @@ def test_eval_sweep_json_and_markdown(tmp_path, capsys, tiny_checkpoint):
                               "--device", "cpu"], capsys)
     assert code == 0, err
     r = json.loads((tmp_path / "results.json").read_text())
-    assert r["methods"] == ["pointfusion", "nearest", "linear", "ipbasic"] and r["counts"] == [0, 8]
+    assert r["methods"] == ["pointfusion", "nearest", "linear", "ipbasic", "fill"] and r["counts"] == [0, 8]
     assert r["frames"] == 2 and r["units"] == "m" and r["data"] == "synthetic"
     m = r["metrics"]["uniform"]
     assert m["pointfusion"]["0"]["rmse"] > 0 and m["pointfusion"]["0"]["n_images"] == 2
@@ -183,7 +183,7 @@ def test_eval_sweep_json_and_markdown(tmp_path, capsys, tiny_checkpoint):
                               "uniform", "--out", tmp_path / "tum"], capsys)
     assert code == 0, err
     r = json.loads((tmp_path / "tum" / "results.json").read_text())
-    assert r["methods"] == ["nearest", "linear", "ipbasic"] and 0 < r["metrics"]["uniform"]["linear"]["32"]["rmse"]
+    assert r["methods"] == ["nearest", "linear", "ipbasic", "fill"] and 0 < r["metrics"]["uniform"]["linear"]["32"]["rmse"]
 
 
 def test_eval_errors(capsys, tmp_path):
