@@ -42,11 +42,13 @@ step "densify CUDA check"
 timeout 120 "$PY" scripts/densify_cuda_check.py 2>&1 | tee $L/densify_check.log | tail -12
 if [ -z "${SKIP_TESTS:-}" ]; then
 step "densify CUDA tests"
-timeout 150 "$PY" -m pytest -q -x -m cuda tests/test_densify.py > $L/test_densify.log 2>&1
+timeout ${TEST_TIMEOUT:-150} "$PY" -m pytest -q -m cuda tests/test_densify.py tests/test_model.py > $L/test_densify.log 2>&1
 tail -4 $L/test_densify.log
+[ -n "${SKIP_BENCH:-}" ] || {
 step "bench_densify"
 timeout 90 "$PY" benchmarks/bench_densify.py --device cuda --out $L > $L/bench_densify.log 2>&1 || echo "bench_densify failed"
 tail -25 $L/bench_densify.log
+}
 fi
 
 step "train ${VARIANTS} for $MIN min each, concurrently"
