@@ -26,7 +26,7 @@ def info() -> dict:
         ``cuda_architectures`` (e.g. ["90-real"]), ``cuda_compiler``, ``torch_cuda``, ``cuda_available``,
         ``devices``, ``cxx``, ``python`` and ``ops`` ({op: [dispatch keys with a kernel]}).
     """
-    from . import __version__, _C
+    from . import __version__, _C, ops  # noqa: F401  (ops: the Python-side registrations info() lists)
 
     facts = build_facts()
     native = _C.build_info() if _C is not None else {}

@@ -123,22 +123,31 @@ def test_version(capsys):
     assert e.value.code == 0 and capsys.readouterr().out.strip() == f"pointfusion {pointfusion.__version__}"
 
 
-def test_cli_module_imports_neither_torch_nor_numpy_for_help():
-    """`pointfusion --help` must not pay for torch: cli.py imports it only inside the commands. (The package's
-    __init__ still imports the compiled ops, and with them torch; see the issue-14 report.)"""
-    pkg_dir = Path(cli.__file__).parent
-    code = ("import sys, types\n"
-            f"pkg = types.ModuleType('pointfusion'); pkg.__path__ = [{str(pkg_dir)!r}]; pkg.__version__ = 'x'\n"
-            "sys.modules['pointfusion'] = pkg\n"
+def test_cli_help_imports_neither_torch_nor_numpy():
+    """`pointfusion --help` must not pay for torch (seconds to import): the package's __init__ is lazy and cli.py
+    imports torch only inside the commands."""
+    code = ("import sys\n"
             "import pointfusion.cli as c\n"
-            "for argv in (['--help'], ['predict', '--help'], ['eval', '--help'], ['--version']):\n"
+            "for argv in (['--help'], ['predict', '--help'], ['eval', '--help'], ['train', '--help'], ['--version']):\n"
             "    try:\n"
             "        c.main(argv)\n"
             "    except SystemExit:\n"
             "        pass\n"
-            "bad = sorted(m for m in ('torch', 'numpy') if m in sys.modules)\n"
+            "bad = sorted(m for m in ('torch', 'numpy', 'pointfusion._C') if m in sys.modules)\n"
             "assert not bad, bad\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_package_loads_the_ops_on_first_use():
+    code = ("import sys, pointfusion\n"
+            "assert 'torch' not in sys.modules\n"
+            "import torch\n"
+            "assert not hasattr(torch.ops.pointfusion, 'densify') or 'pointfusion._C' not in sys.modules\n"
+            "pointfusion.ops.knn\n"
+            "assert 'pointfusion._C' in sys.modules and pointfusion._C is sys.modules['pointfusion._C']\n"
+            "assert 'cpu' in pointfusion.info()['backends']\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
 
 

@@ -1,7 +1,13 @@
 """The custom ops (``torch.ops.pointfusion.*``) with their Python wrappers, fake kernels and autograd.
 
-Importing this package runs every Python-side registration; ``pointfusion/__init__`` loads ``_C`` first.
+Importing this package loads the compiled ops (``pointfusion._C``: their static registrations come first), then
+runs every Python-side registration (fake kernels, autograd, autocast).
 """
+from .. import _load_extension
+
+_load_extension()
+
+# ruff: noqa: E402
 from .densify import Densified, densify, densify_uv
 from .fkaconv import fkaconv
 from .knn import KNN, knn
