@@ -64,6 +64,29 @@ def test_trainer_applies_lr_per_epoch(tmp_path):
                                                                  (2, 0.025), (2, 0.025)]
 
 
+def test_cosine_schedule_follows_the_samples_seen(tmp_path):
+    from pointfusion.training import CosineLR
+
+    f = CosineLR(warmup=6, horizon=18, min_ratio=0.1)
+    assert f(0) == pytest.approx(1 / 6) and f(5) == pytest.approx(1.0) and f(6) == pytest.approx(1.0)
+    assert f(12) == pytest.approx(0.55) and f(18) == pytest.approx(0.1) and f(100) == pytest.approx(0.1)
+    assert CosineLR(6, 18, 0.1, start=30)(20) == 1.0 and CosineLR(6, 18, 0.1, start=30)(30) == pytest.approx(1 / 6)
+    # the trainer sets lr from the samples seen before each step (3 per step): 0, 3, 6, ... -> factors above
+    cfg = make_cfg(tmp_path, "epochs=2", "optim.lr=0.1", "optim.schedule=cosine", "optim.warmup_samples=6",
+                   "optim.horizon_samples=18", "optim.min_lr_ratio=0.1")
+    run(cfg)
+    with open(tmp_path / "train_log.csv") as fh:
+        lrs = [float(r["lr"]) for r in csv.DictReader(fh)]
+    assert lrs == pytest.approx([0.1 * f(3 * k) for k in range(len(lrs))], rel=1e-5)
+
+
+def test_progress_lines_without_tqdm(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # `from tqdm import tqdm` raises ImportError
+    run(make_cfg(tmp_path, "progress=true", "log_every=2"))
+    err = capsys.readouterr().err
+    assert err.count("pointfusion train: step ") == 4 and "step 7/7" in err and "loss" in err and "samples/s" in err
+
+
 # ---- config ------------------------------------------------------------------------------------------------------
 def test_config_files_and_overrides(tmp_path):
     (tmp_path / "c.json").write_text(json.dumps({"batch_size": 4, "optim": {"lr": 3e-4},

@@ -2,9 +2,9 @@
 from .config import (CheckpointConfig, DataConfig, LossConfig, OptimConfig, TrainConfig, apply_overrides,
                      config_from_dict, config_to_dict, load_config)
 from .data import StreamBatchSampler, SyntheticFrames, SyntheticTrainingStream, collate, draw_points
-from .trainer import DistInfo, PaperLRDecay, Trainer, build_model, paper_lr
+from .trainer import CosineLR, DistInfo, PaperLRDecay, Trainer, build_model, paper_lr
 
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "CheckpointConfig", "load_config",
            "apply_overrides", "config_from_dict", "config_to_dict", "Trainer", "PaperLRDecay", "paper_lr",
-           "build_model", "DistInfo", "SyntheticTrainingStream", "SyntheticFrames", "StreamBatchSampler", "collate",
+           "build_model", "CosineLR", "DistInfo", "SyntheticTrainingStream", "SyntheticFrames", "StreamBatchSampler", "collate",
            "draw_points"]

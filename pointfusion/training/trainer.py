@@ -583,6 +583,10 @@ class Trainer:
                 tb.add_scalar("train/lr", self.lr(), self.step)
             if bar is not None:
                 bar.set_postfix(loss=f"{mean:.4f}", epoch=epoch)
+            elif cfg.progress:  # no tqdm: a plain line per log row, so a run is never silent until its end
+                print(f"pointfusion train: step {self.step}/{self.total_steps} epoch {epoch} loss {mean:.4f} "
+                      f"lr {self.lr():.3g} {n_logged * self.global_batch / dt:.1f} samples/s", file=sys.stderr,
+                      flush=True)
             loss_sum.zero_()
             n_logged, t_log = 0, time.monotonic()
             return mean
