@@ -511,10 +511,17 @@ class RGBDFolder(torch.utils.data.Dataset):
         return len(self.pairs)
 
     def __getitem__(self, i: int) -> Dict[str, object]:
-        rgb_path, depth_path = self.pairs[i]
-        rgb = read_rgb(rgb_path)
-        depth = read_depth(depth_path, self.depth_scale, max_depth=self.max_depth, invalid=self.invalid)
-        return rgbd_sample(rgb, depth, self.K, self.keys[i], depth_K=self.depth_K, source=depth_path)
+        return read_pair_sample(self, i, self.keys[i])
+
+
+def read_pair_sample(folder, i: int, name: str) -> Dict[str, object]:
+    """Sample ``i`` of a folder dataset of (colour, depth) file pairs (RGBDFolder, TUMRGBD, ScanNetFolder): reads
+    ``folder.pairs[i]`` with the folder's depth convention (``depth_scale``, ``max_depth``, ``invalid``) and
+    intrinsics (``K``, ``depth_K``)."""
+    rgb_path, depth_path = folder.pairs[i]
+    depth = read_depth(depth_path, folder.depth_scale, max_depth=folder.max_depth, invalid=folder.invalid)
+    return rgbd_sample(read_rgb(rgb_path), depth, np.asarray(folder.K), name, depth_K=folder.depth_K,
+                       source=depth_path)
 
 
 class NYUv2H5(torch.utils.data.Dataset):

@@ -16,11 +16,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict, Optional, Sequence
 
-import numpy as np
 import torch
 
 from ._common import DataFormatError, PathLike
-from .formats import IMAGE_EXTENSIONS, read_depth, read_intrinsics, read_rgb, rgbd_sample
+from .formats import IMAGE_EXTENSIONS, read_intrinsics, read_pair_sample
 
 __all__ = ["ScanNetFolder", "is_scannet_folder"]
 
@@ -73,7 +72,4 @@ class ScanNetFolder(torch.utils.data.Dataset):
         return len(self.pairs)
 
     def __getitem__(self, i: int) -> Dict[str, object]:
-        rgb_path, depth_path = self.pairs[i]
-        rgb = read_rgb(rgb_path)
-        depth = read_depth(depth_path, self.depth_scale, max_depth=self.max_depth, invalid=self.invalid)
-        return rgbd_sample(rgb, depth, np.asarray(self.K), self.keys[i], depth_K=self.depth_K, source=depth_path)
+        return read_pair_sample(self, i, self.keys[i])

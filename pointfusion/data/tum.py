@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ._common import DataFormatError, PathLike
-from .formats import _intrinsics_value, read_depth, read_intrinsics, read_rgb, rgbd_sample
+from .formats import _intrinsics_value, read_intrinsics, read_pair_sample
 
 __all__ = ["TUMRGBD", "TUM_INTRINSICS", "ASSOCIATION_FILES", "read_tum_list", "read_associations", "associate",
            "is_tum_folder"]
@@ -205,7 +205,4 @@ class TUMRGBD(torch.utils.data.Dataset):
         return len(self.pairs)
 
     def __getitem__(self, i: int) -> Dict[str, object]:
-        rgb_path, depth_path = self.pairs[i]
-        rgb = read_rgb(rgb_path)
-        depth = read_depth(depth_path, self.depth_scale, max_depth=self.max_depth, invalid=self.invalid)
-        return rgbd_sample(rgb, depth, self.K, self.names[i], depth_K=self.depth_K, source=depth_path)
+        return read_pair_sample(self, i, self.names[i])
