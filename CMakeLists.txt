@@ -1,5 +1,5 @@
 # pointfusion: one Python extension module, pointfusion._C, holding every op's CPU kernels and, when the
-# installed torch has CUDA, the CUDA kernels. See house_style §4.1-4.2 and README "Building".
+# installed torch has CUDA, the CUDA kernels. The build rules: docs/build.md.
 cmake_minimum_required(VERSION 3.28)  # CUDA 13's CCCL layout needs >= 3.28
 if(NOT SKBUILD_PROJECT_NAME)  # plain `cmake -S .` (tests, IDEs)
   set(SKBUILD_PROJECT_NAME pointfusion)
@@ -36,7 +36,7 @@ if(_pf_n GREATER 2)
 endif()
 list(APPEND CMAKE_PREFIX_PATH "${PF_TORCH_CMAKE_PREFIX}")
 
-# ---- CUDA exactly when the installed torch has it (house_style §4.2), never because nvcc exists -------------
+# ---- CUDA exactly when the installed torch has it (docs/build.md), never because nvcc exists ----------------
 set(PF_WITH_CUDA OFF)
 set(PF_CUDA_ARCHITECTURES "")
 if(PF_TORCH_CUDA)
@@ -90,7 +90,7 @@ target_link_libraries(_C PRIVATE ${TORCH_LIBRARIES})
 target_compile_options(_C PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wno-unused-function -ffp-contract=off>)
 
 if(PF_WITH_CUDA)
-  # Kernels (.cu) see only CUDA headers and csrc/include: no ATen/c10/torch (house_style §4.1). They are a
+  # Kernels (.cu) see only CUDA headers and csrc/include: no ATen/c10/torch (docs/build.md). They are a
   # separate static library so torch's CUDA flags never reach them.
   file(GLOB PF_CUDA_KERNELS CONFIGURE_DEPENDS csrc/cuda/*.cu)
   add_library(pf_cuda_kernels STATIC ${PF_CUDA_KERNELS})
