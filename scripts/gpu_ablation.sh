@@ -38,10 +38,7 @@ if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info(
   "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; finish; exit 1; }
 fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
-step "densify CUDA check"
-timeout 120 "$PY" scripts/densify_cuda_check.py 2>&1 | tee $L/densify_check.log | tail -12
-if [ -z "${SKIP_TESTS:-}" ]; then
-step "densify CUDA tests"
+step "densify + model CUDA tests"
 timeout ${TEST_TIMEOUT:-150} "$PY" -m pytest -q -m cuda tests/test_densify.py tests/test_model.py > $L/test_densify.log 2>&1
 tail -4 $L/test_densify.log
 [ -n "${SKIP_BENCH:-}" ] || {
@@ -49,7 +46,6 @@ step "bench_densify"
 timeout 90 "$PY" benchmarks/bench_densify.py --device cuda --out $L > $L/bench_densify.log 2>&1 || echo "bench_densify failed"
 tail -25 $L/bench_densify.log
 }
-fi
 
 step "train ${VARIANTS} for $MIN min each, concurrently"
 for n in "${NAMES[@]}"; do
