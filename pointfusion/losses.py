@@ -219,8 +219,8 @@ def hu_loss(pred: Tensor, gt: Tensor, mask: Optional[Tensor] = None, *, alpha: f
         return _log_term(d, g, m, alpha) + lam * _gradient_term(sd, sg, e, alpha) + mu * _normal_term(sd, sg, e)
 
 
-def downsample_depth(depth: Tensor, mask: Optional[Tensor] = None, *, size: tuple[int, int]
-                     ) -> tuple[Tensor, Tensor]:
+def downsample_depth(depth: Tensor, mask: Optional[Tensor] = None, *, size: tuple[int, int],
+                     align: str = "area") -> tuple[Tensor, Tensor]:
     """Brings a depth map with holes to a coarser grid without mixing valid and invalid pixels.
 
     Masked average pooling: each coarse pixel is the mean of the *valid* fine pixels of its window and is valid
@@ -229,10 +229,16 @@ def downsample_depth(depth: Tensor, mask: Optional[Tensor] = None, *, size: tupl
     they are the plain non-overlapping blocks. Averaging (rather than picking the nearest valid pixel) matches what
     the coarse prediction can represent; the price is that a window straddling a depth edge averages across it.
 
+    ``align="stride"`` instead centres coarse pixel i on fine pixel ``r * i`` (``r = ceil(H / h)``, an integer
+    ratio with ``h = ceil(H / r)``): the convention of stride-2 convolutions, whose output pixel i sits on input
+    pixel 2i, and so of the model's coarse scales (docs/architecture.md). The window is the ``r + 1`` (``r`` for
+    odd ``r``) pixels centred there; ``"area"`` blocks would sit ``(r - 1) / 2`` fine pixels off that grid.
+
     Args:
         depth: [B, 1, H, W] float depth.
         mask: [B, 1, H, W] bool valid pixels, or None for ``depth > 0``; ANDed with ``isfinite(depth)``.
         size: (h, w) target size, 1 <= h <= H, 1 <= w <= W.
+        align: ``"area"`` (adaptive-pooling blocks) or ``"stride"`` (windows centred on every r-th fine pixel).
 
     Returns:
         (depth_s, mask_s): [B, 1, h, w] depth (float32, float64 for float64 input; 0 where invalid) and bool mask.
@@ -244,14 +250,25 @@ def downsample_depth(depth: Tensor, mask: Optional[Tensor] = None, *, size: tupl
     if not (1 <= h <= H and 1 <= w <= W):
         raise ValueError(f"pointfusion.losses.{fn}: size must lie in [1, {H}] x [1, {W}] (the input size), "
                          f"got {tuple(size)}")
+    if align not in ("area", "stride"):
+        raise ValueError(f"pointfusion.losses.{fn}: align must be 'area' or 'stride', got {align!r}")
+    ratios = (-(-H // h), -(-W // w))
+    if align == "stride" and (-(-H // ratios[0]), -(-W // ratios[1])) != (h, w):
+        raise ValueError(f"pointfusion.losses.{fn}: align='stride' needs size = ceil(input / r) for an integer "
+                         f"ratio r per axis; got {tuple(size)} for input {H} x {W}")
     g, m = _valid_gt(fn, depth, mask, torch.float64 if depth.dtype == torch.float64 else torch.float32)
     if (h, w) == (H, W):
         return g, m
     with _no_autocast(g.device):
         mf = m.to(g.dtype)
+        if align == "stride":
+            k = tuple(r + 1 - r % 2 for r in ratios)
+            pool = lambda x: F.avg_pool2d(x, k, ratios, (k[0] // 2, k[1] // 2))  # noqa: E731
+        else:
+            pool = lambda x: F.adaptive_avg_pool2d(x, (h, w))  # noqa: E731
         # Ratio of window means = ratio of window sums: the mean over the valid pixels only.
-        count = F.adaptive_avg_pool2d(mf, (h, w))
-        total = F.adaptive_avg_pool2d(g * mf, (h, w))
+        count = pool(mf)
+        total = pool(g * mf)
         ms = count > 0
         return torch.where(ms, total / count.clamp_min(torch.finfo(g.dtype).tiny), torch.zeros_like(total)), ms
 
@@ -279,7 +296,7 @@ def log_l1_loss(pred: Tensor, gt: Tensor, mask: Optional[Tensor] = None) -> Tens
 
 def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] = None, *,
                     gammas: Sequence[float] = DEFAULT_GAMMAS, alpha: float = 0.5, lam: float = 1.0,
-                    mu: float = 1.0, l1: float = 0.0) -> Tensor:
+                    mu: float = 1.0, l1: float = 0.0, align: str = "area") -> Tensor:
     """Point-Fusion's multi-scale loss ``sum_s gammas[s] * (hu_loss + l1 * log_l1_loss)(preds[s], gt_s, mask_s)``.
 
     Each prediction is compared at its own resolution; ``gt_s`` and ``mask_s`` come from :func:`downsample_depth`
@@ -294,6 +311,8 @@ def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] 
             scales by default; pass your own for the 2-6 Fusion-Net ablations).
         alpha, lam, mu: as :func:`hu_loss`.
         l1: weight of :func:`log_l1_loss` beside the Hu loss at every scale (0: the paper's loss).
+        align: how ``gt_s`` sits on the fine grid, as :func:`downsample_depth`; ``"stride"`` for the Point-Fusion
+            model's outputs (its coarse pixel i sits on fine pixel 2^s i).
 
     Returns:
         0-dim float32 (float64 for float64 inputs) tensor; 0 when no pixel is valid.
@@ -316,7 +335,7 @@ def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] 
         if h > gt.shape[-2] or w > gt.shape[-1]:
             raise ValueError(f"pointfusion.losses.{fn}: preds[{s}] is {h} x {w}, larger than gt "
                              f"{gt.shape[-2]} x {gt.shape[-1]} (preds are finest first, at most the GT size)")
-        gs, ms = downsample_depth(gt, mask, size=(h, w))
+        gs, ms = downsample_depth(gt, mask, size=(h, w), align=align)
         term = hu_loss(pred, gs, ms, alpha=alpha, lam=lam, mu=mu)
         if l1:
             term = term + l1 * log_l1_loss(pred, gs, ms)

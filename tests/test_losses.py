@@ -233,6 +233,24 @@ def test_downsample_depth_non_integer_ratio_and_identity():
     assert torch.equal(d, gt) and torch.equal(m, gt > 0)
 
 
+def test_downsample_depth_stride_alignment_by_hand():
+    # 1 x 6 -> 1 x 3 at r = 2: coarse pixel i sits on fine pixel 2i, window {2i-1, 2i, 2i+1} (outside: not counted).
+    gt = _img([[1, 2, 3, 0, 5, 6]])
+    d, m = downsample_depth(gt, size=(1, 3), align="stride")
+    torch.testing.assert_close(d[0, 0], _img([[1.5, 2.5, 5.5]])[0, 0])  # {1, 2}; {2, 3, hole}; {hole, 5, 6}
+    assert m.all()
+    d, _ = downsample_depth(gt, size=(1, 3))                         # area blocks {1,2} {3,0} {5,6}, half a pixel off
+    torch.testing.assert_close(d[0, 0], _img([[1.5, 3, 5.5]])[0, 0])
+    # A linear ramp is sampled exactly at the stride grid (r = 4: windows of 5 centred on 4i)
+    ramp = torch.arange(1, 17, dtype=torch.float64).view(1, 1, 1, 16).expand(1, 1, 4, 16).contiguous()
+    d, _ = downsample_depth(ramp, size=(1, 4), align="stride")
+    torch.testing.assert_close(d[0, 0, 0, 1:], ramp[0, 0, 0, 4::4][:3])
+    with pytest.raises(ValueError, match=r"downsample_depth: align='stride' needs size = ceil\(input / r\)"):
+        downsample_depth(torch.ones(1, 1, 5, 7), size=(4, 3), align="stride")
+    with pytest.raises(ValueError, match="downsample_depth: align must be 'area' or 'stride', got 'x'"):
+        downsample_depth(gt, size=(1, 3), align="x")
+
+
 def test_multiscale_is_the_weighted_sum_of_per_scale_losses():
     gt = torch.rand(2, 1, 16, 12, dtype=torch.float64) * 3 + 1
     gt[gt < 1.5] = 0

@@ -361,8 +361,9 @@ class Trainer:
         H0, W0 = preds[0].shape[-2:]
         gt = F.pad(depth, (0, W0 - depth.shape[-1], 0, H0 - depth.shape[-2]))
         lc = self.cfg.loss
+        # align="stride": the model's coarse pixel i sits on fine pixel 2^s i (its stride-2 convolutions)
         return multiscale_loss(preds, gt, gammas=self._gammas(len(preds)), alpha=lc.alpha, lam=lc.lam, mu=lc.mu,
-                               l1=lc.l1)
+                               l1=lc.l1, align="stride")
 
     def train_step(self, batch: Dict[str, Tensor]) -> Tensor:
         """Forward, backward and optimizer step on one batch; returns the (detached) loss."""
