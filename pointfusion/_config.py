@@ -1,4 +1,5 @@
-"""Global switches: value validation and the pure-PyTorch reference fallback (house_style §4.5, §4.6)."""
+"""Global switches: value validation and the pure-PyTorch reference fallback (docs/conventions.md: "Validation and
+error messages", "Reference implementations and the fallback")."""
 from __future__ import annotations
 
 import contextlib

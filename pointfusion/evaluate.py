@@ -10,7 +10,7 @@ KITTI, the devkit's (RMSE/MAE in mm).
 
 Data sources (``--data``): ``synthetic`` (the synthetic ``test`` split: seeds never used in training;
 ``synthetic:indoor`` / ``synthetic:outdoor`` for one kind), ``rgbd:FOLDER`` (:class:`pointfusion.data.RGBDFolder`:
-RGB + depth PNGs + intrinsics, e.g. the sets in ``../shared/data/rgbd``), ``nyu:PATH`` (sparse-to-dense h5, the
+RGB + depth PNGs + intrinsics, e.g. the real frames of docs/data.md), ``nyu:PATH`` (sparse-to-dense h5, the
 228 x 304 crop), ``kitti:FOLDER`` (depth-completion layout), ``kitti-lidar:FOLDER`` (KITTI frames with a scan but no
 dense ground truth: 20% of the projected scan held out as ground truth, :class:`KittiLidarHoldout`). Outputs: ``results.json``, ``results.md`` (RMSE and
 delta1 tables) and ``rmse_vs_points.png`` (RMSE vs points, one curve per method, as the paper's Fig. 7c; needs

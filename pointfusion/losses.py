@@ -1,6 +1,7 @@
 """Training losses of Point-Fusion: the Hu et al. (WACV 2019) depth, gradient and normal terms, masked to valid GT.
 
-Hu et al.'s code (spec ``fkaconv_spec.md`` §3) takes plain means over all pixels of the batch. Real ground truth has
+Definitions and sources (Hu et al., arXiv:1803.08673; Point-Fusion, arXiv:2012.10296): docs/losses_and_metrics.md.
+Hu et al.'s code takes plain means over all pixels of the batch. Real ground truth has
 holes (NYU raw, KITTI's semi-dense maps), so here every term is a **masked mean over the valid pixels of the whole
 batch** (an image with more valid pixels weighs more, exactly as in Hu's plain mean):
 

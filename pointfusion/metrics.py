@@ -1,7 +1,7 @@
 """Depth-completion metrics: REL, RMSE, MAE, log10, delta1-3, iRMSE, iMAE, per image and aggregated over a set.
 
-Definitions (spec ``fkaconv_spec.md`` §4.1), over the valid pixels V of an image, prediction ``d``, ground truth ``g``:
-``rel = mean |d-g|/g``, ``mse = mean (d-g)^2``, ``rmse = sqrt(mse)``, ``mae = mean |d-g|``,
+Definitions and their sources: docs/losses_and_metrics.md. Over the valid pixels V of an image, prediction ``d``,
+ground truth ``g``: ``rel = mean |d-g|/g``, ``mse = mean (d-g)^2``, ``rmse = sqrt(mse)``, ``mae = mean |d-g|``,
 ``log10 = mean |log10 d - log10 g|``, ``delta_i = fraction of max(d/g, g/d) < 1.25^i`` (``<=`` with
 ``strict=False``), ``imse``/``irmse``/``imae`` the same on ``1/d - 1/g``.
 
@@ -13,7 +13,7 @@ Definitions (spec ``fkaconv_spec.md`` §4.1), over the valid pixels V of an imag
 - **Units**: those of the inputs (metres -> RMSE in m, iRMSE in 1/m), or with ``units="kitti"`` the KITTI leaderboard
   units: RMSE/MAE in mm and iRMSE/iMAE in 1/km (both x 1000 from m and 1/m; ``mse`` x 1e6 in mm^2, ``imse`` in
   1/km^2). The inputs stay in metres either way.
-- **Aggregation** differs between codebases (spec §4.1), so both are offered and named:
+- **Aggregation** differs between codebases (docs/losses_and_metrics.md), so both are offered and named:
   ``mean_over_images`` averages each per-image metric over the images (sparse-to-dense, KITTI devkit: RMSE is the
   mean of per-image RMSEs; Hu et al.'s RMSE is ``sqrt`` of the mean per-image ``mse``, also returned), and
   ``over_all_pixels`` pools every valid pixel of the set (RMSE = sqrt of the mean squared error over all pixels).
@@ -262,7 +262,7 @@ class MetricAccumulator:
 
 
 def nyu_metrics(pred: ArrayLike, gt: ArrayLike, mask: Optional[ArrayLike] = None) -> dict[str, float]:
-    """NYU-Depth-v2 metrics, sparse-to-dense protocol (Ma & Karaman; spec ``fkaconv_spec.md`` §4.1-4.2).
+    """NYU-Depth-v2 metrics, sparse-to-dense protocol (Ma & Karaman, arXiv:1709.07492; docs/losses_and_metrics.md).
 
     Follows ``sparse-to-dense.pytorch`` ``metrics.py`` with its validation batch size of 1: valid = ``g > 0`` (no
     depth cap), metres, per-image metrics then the plain mean over images, delta with strict ``<``. One documented
@@ -287,7 +287,7 @@ def nyu_metrics(pred: ArrayLike, gt: ArrayLike, mask: Optional[ArrayLike] = None
 
 def kitti_metrics(pred: ArrayLike, gt: ArrayLike, mask: Optional[ArrayLike] = None, *,
                   gt_min: float = 0.0) -> dict[str, float]:
-    """KITTI depth-completion metrics, devkit protocol (spec ``fkaconv_spec.md`` §4.1, §4.3).
+    """KITTI depth-completion metrics, devkit protocol (Uhrig et al., arXiv:1708.06500; docs/losses_and_metrics.md).
 
     Follows the official devkit ``evaluate_depth.cpp``: valid = GT > 0 (PNG value > 0), errors per image, then the
     plain mean over images; reported in the leaderboard units, RMSE/MAE in **mm** and iRMSE/iMAE in **1/km**

@@ -356,11 +356,11 @@ def test_predict_sparse_png_with_kinect_no_measurement_code(tmp_path, capsys, ti
 
 
 def test_eval_tum_sequence_from_its_readme(tmp_path, capsys):
-    """`pointfusion eval --data rgbd:../shared/data/rgbd/tum_fr1_rpy` (associations.txt, depth/5000,
-    intrinsics.json) reads the TUM layout; two frames, baselines only."""
+    """`pointfusion eval --data rgbd:../shared/data/rgbd/tum_fr1_rpy` (the README's command; the frames are those of
+    docs/data.md: associations.txt, depth/5000, intrinsics.json) reads the TUM layout; two frames, baselines only."""
     root = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "rgbd" / "tum_fr1_rpy"
     if not root.is_dir():
-        pytest.skip("../shared/data/rgbd is not available")
+        pytest.skip("the real frames of docs/data.md are not in ../shared/data/rgbd")
     code, out, err = run_cli(["eval", "--data", f"rgbd:{root}", "--no-model", "--samples", 2, "--counts", 32,
                               "--patterns", "uniform", "--baselines", "nearest", "--out", tmp_path], capsys)
     assert code == 0, err

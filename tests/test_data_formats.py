@@ -14,6 +14,8 @@ from pointfusion.data import DataFormatError
 
 PIL = pytest.importorskip("PIL.Image")
 
+# The real frames of docs/data.md ("Real evaluation frames": sources and conventions), kept beside the checkout;
+# the tests that read them skip without them.
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "rgbd"
 KITTI_DEMO = SHARED / "kitti_object_lidar_pointpillars_demo" / "val"
 
@@ -229,7 +231,7 @@ def test_rgbd_folder_errors(tmp_path):
 def test_rgbd_folder_reads_shared_sets(name, kwargs, size, depth_range):
     root = SHARED / name
     if not root.is_dir():
-        pytest.skip("../shared/data/rgbd is not available")
+        pytest.skip("the real frames of docs/data.md are not in ../shared/data/rgbd")
     ds = pd.RGBDFolder(root, **kwargs)
     item = ds[0]
     assert len(ds) >= 2 and item["rgb"].shape == (3, *size) and item["depth"].shape == (1, *size)
@@ -317,7 +319,7 @@ def test_kitti_crop_intrinsics():
         pd.kitti_bottom_crop(300, 1242)
 
 
-@pytest.mark.skipif(not KITTI_DEMO.is_dir(), reason="../shared/data/rgbd is not available")
+@pytest.mark.skipif(not KITTI_DEMO.is_dir(), reason="the real frames of docs/data.md are not in ../shared/data/rgbd")
 def test_real_kitti_calib_and_projection():
     calib = pd.read_kitti_calib(KITTI_DEMO / "000134.txt")
     K, t = pd.kitti_camera(calib, 2)
@@ -718,7 +720,7 @@ def test_tum_associations_file_either_order_and_errors(tmp_path):
 def test_tum_fr1_rpy_from_its_readme():
     root = SHARED / "tum_fr1_rpy"
     if not root.is_dir():
-        pytest.skip("../shared/data/rgbd is not available")
+        pytest.skip("the real frames of docs/data.md are not in ../shared/data/rgbd")
     from pointfusion.evaluate import open_frames
 
     frames, protocol = open_frames(f"rgbd:{root}")
