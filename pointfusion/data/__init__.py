@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from ._common import DataFormatError
 from .augment import Augmentation, color_jitter, hflip, rotate, window_drop
-from .camera import (backproject, crop_intrinsics, depth_grid_intrinsics, depth_to_points, make_intrinsics,
-                     pixel_index, points_to_depth, project, resample_to_camera, scale_intrinsics)
+from .camera import (backproject, crop_intrinsics, decompose_projection, depth_grid_intrinsics, depth_to_points,
+                     make_intrinsics, pixel_index, points_to_depth, project, resample_to_camera, scale_intrinsics)
 from .collate import collate, pad_points
 from .colmap import (CAMERA_MODELS, ColmapCamera, ColmapImage, ColmapModel, ColmapPoints3D, ColmapView,
                      colmap_image_points, colmap_intrinsics, qvec_to_rotmat, read_colmap_model, rotmat_to_qvec,
@@ -23,11 +23,11 @@ from .colmap import (CAMERA_MODELS, ColmapCamera, ColmapImage, ColmapModel, Colm
 from .formats import (DEPTH_CONVENTIONS, KITTI_DEPTH_SCALE, NYU_INTRINSICS, NYUv2H5, RGBDFolder, depth_convention,
                       read_depth, read_intrinsics, read_kitti_depth, read_nyu_h5, read_rgb, rgbd_sample,
                       write_depth_png, write_kitti_depth, write_nyu_h5, write_rgb)
-from .kitti import (KITTI_CROP, KittiDepthCompletion, decompose_projection, kitti_bottom_crop, kitti_camera,
+from .kitti import (KITTI_CROP, KittiDepthCompletion, kitti_bottom_crop, kitti_camera,
                     read_kitti_calib, read_velodyne_bin, velodyne_to_camera)
 from .ply import PlyPointCloud, read_ply, write_ply
 from .scannet import ScanNetFolder, is_scannet_folder
-from .points import LIDAR_PRESETS, PATTERNS, lidar_points, sample_points, sfm_points, uniform_points
+from .points import LIDAR_PRESETS, PATTERNS, draw_points, lidar_points, sample_points, sfm_points, uniform_points
 from .synthetic import SPLIT_SEED_BASE, SyntheticDataset, SyntheticScenes
 from .tum import TUM_INTRINSICS, TUMRGBD, associate, is_tum_folder, read_associations, read_tum_list
 
@@ -36,7 +36,7 @@ __all__ = [
     # camera / points
     "project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
     "scale_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera",
-    "uniform_points", "sfm_points", "lidar_points", "sample_points", "PATTERNS", "LIDAR_PRESETS",
+    "uniform_points", "sfm_points", "lidar_points", "sample_points", "draw_points", "PATTERNS", "LIDAR_PRESETS",
     "pad_points", "collate",
     # synthetic
     "SyntheticScenes", "SyntheticDataset", "SPLIT_SEED_BASE",

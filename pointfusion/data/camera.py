@@ -16,8 +16,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ._common import DataFormatError, as_numpy
+
 __all__ = ["project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
-           "scale_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera"]
+           "scale_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera",
+           "decompose_projection"]
 
 ArrayOrTensor = Union[np.ndarray, Tensor]
 
@@ -26,6 +29,32 @@ def make_intrinsics(fx: float, fy: float, cx: float, cy: float, *, dtype=torch.f
                     device=None) -> Tensor:
     """Build ``K`` [3, 3] from focal lengths and principal point (pixels, integer-centre convention)."""
     return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=dtype, device=device)
+
+
+def decompose_projection(P, *, source: str = "decompose_projection") -> Tuple[np.ndarray, np.ndarray]:
+    """Split a rectified projection ``P = K [I | t]`` into ``K`` and ``t = K^-1 P[:, 3]``.
+
+    Args:
+        P: [3, 4] array (e.g. KITTI ``P2``); its left 3x3 block must be an upper-triangular intrinsics matrix
+            with last row [0, 0, 1] (true of every rectified KITTI camera).
+        source: name used in error messages (the file).
+
+    Returns:
+        ``(K, t)``: float64 [3, 3] and [3] (metres; e.g. camera 2 sits about 6 cm left of camera 0, so
+        ``t[0]`` is about +0.06).
+    """
+    P = np.asarray(as_numpy(P, "P", "decompose_projection"), dtype=np.float64)
+    if P.shape != (3, 4):
+        raise ValueError(f"{source}: projection must be [3, 4], got {list(P.shape)}")
+    K = P[:, :3].copy()
+    scale = max(abs(K[0, 0]), 1.0)
+    if not (np.allclose(K[2], [0, 0, 1], atol=1e-6) and abs(K[1, 0]) < 1e-9 * scale
+            and K[0, 0] > 0 and K[1, 1] > 0):
+        raise DataFormatError(source, f"projection is not of the form K [I | t] (left 3x3 must be "
+                                      f"[[fx, s, cx], [0, fy, cy], [0, 0, 1]]): {P.tolist()}")
+    K[1, 0] = K[2, 0] = K[2, 1] = 0.0
+    t = np.linalg.solve(K, P[:, 3])
+    return K, t
 
 
 def _check_K(K: Tensor, func: str) -> None:

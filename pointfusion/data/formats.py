@@ -21,7 +21,8 @@ import torch
 import torch.nn.functional as F
 
 from ._common import DataFormatError, PathLike, as_numpy, atomic_write, check_real_dtype, require
-from .camera import crop_intrinsics, depth_grid_intrinsics, resample_to_camera, scale_intrinsics
+from .camera import (crop_intrinsics, decompose_projection, depth_grid_intrinsics, resample_to_camera,
+                     scale_intrinsics)
 
 __all__ = [
     "KITTI_DEPTH_SCALE", "read_depth", "write_depth_png", "read_kitti_depth", "write_kitti_depth", "read_rgb",
@@ -341,7 +342,6 @@ def read_intrinsics(path: PathLike) -> np.ndarray:
         elif nums.size == 9:
             K = nums.reshape(3, 3)
         elif nums.size == 12:
-            from .kitti import decompose_projection
             K, _ = decompose_projection(nums.reshape(3, 4), source=str(path))
         elif nums.size == 16:
             M = nums.reshape(4, 4)

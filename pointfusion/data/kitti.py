@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ._common import DataFormatError, PathLike, as_numpy
-from .camera import crop_intrinsics, depth_to_points
+from .camera import crop_intrinsics, decompose_projection, depth_to_points
 from .formats import read_intrinsics, read_kitti_depth, read_rgb
 
 __all__ = ["read_kitti_calib", "decompose_projection", "kitti_camera", "read_velodyne_bin", "velodyne_to_camera",
@@ -87,32 +87,6 @@ def read_kitti_calib(path: PathLike) -> Dict[str, np.ndarray]:
     if not out:
         raise DataFormatError(path, "no calibration entries found (expected lines like 'P2: 12 numbers')")
     return out
-
-
-def decompose_projection(P, *, source: str = "decompose_projection") -> Tuple[np.ndarray, np.ndarray]:
-    """Split a rectified projection ``P = K [I | t]`` into ``K`` and ``t = K^-1 P[:, 3]``.
-
-    Args:
-        P: [3, 4] array (e.g. KITTI ``P2``); its left 3x3 block must be an upper-triangular intrinsics matrix
-            with last row [0, 0, 1] (true of every rectified KITTI camera).
-        source: name used in error messages (the file).
-
-    Returns:
-        ``(K, t)``: float64 [3, 3] and [3] (metres; e.g. camera 2 sits about 6 cm left of camera 0, so
-        ``t[0]`` is about +0.06).
-    """
-    P = np.asarray(as_numpy(P, "P", "decompose_projection"), dtype=np.float64)
-    if P.shape != (3, 4):
-        raise ValueError(f"{source}: projection must be [3, 4], got {list(P.shape)}")
-    K = P[:, :3].copy()
-    scale = max(abs(K[0, 0]), 1.0)
-    if not (np.allclose(K[2], [0, 0, 1], atol=1e-6) and abs(K[1, 0]) < 1e-9 * scale
-            and K[0, 0] > 0 and K[1, 1] > 0):
-        raise DataFormatError(source, f"projection is not of the form K [I | t] (left 3x3 must be "
-                                      f"[[fx, s, cx], [0, fy, cy], [0, 0, 1]]): {P.tolist()}")
-    K[1, 0] = K[2, 0] = K[2, 1] = 0.0
-    t = np.linalg.solve(K, P[:, 3])
-    return K, t
 
 
 def _calib_get(calib: Dict[str, np.ndarray], names, what: str, source: str) -> np.ndarray:
