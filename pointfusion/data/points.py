@@ -10,6 +10,10 @@ Three patterns, as the sensors that give sparse depth:
 - :func:`lidar_points`: a spinning-LiDAR pattern: scan lines at the elevations of ``beams`` lasers, one return
   every azimuth step.
 
+:func:`sample_points` picks one of them by name; :func:`draw_points` is what training, validation and the
+evaluation sweep draw per frame (a named pattern, the LiDAR model and tilt drawn at random too, from one CPU
+generator).
+
 Shapes: a single depth map ([H, W] or [1, H, W]) gives points [N, 3]; a batch [B, 1, H, W] gives padded points
 [B, N, 3] (zeros after each cloud's length) and ``lengths`` int64 [B]. ``K`` is [3, 3] or [B, 3, 3]. Points are
 back-projected at pixel centres (house style §4.4), so a noise-free point projects exactly onto the pixel it was
@@ -19,7 +23,7 @@ numbers are drawn there and moved).
 from __future__ import annotations
 
 import math
-from typing import Optional, Tuple, Union
+from typing import Dict, Optional, Tuple, Union
 
 import torch
 import torch.nn.functional as F
@@ -27,7 +31,7 @@ from torch import Tensor
 
 from .camera import backproject, depth_to_points, pixel_index, points_to_depth, project
 
-__all__ = ["uniform_points", "sfm_points", "lidar_points", "sample_points", "PATTERNS", "LIDAR_PRESETS",
+__all__ = ["uniform_points", "sfm_points", "lidar_points", "sample_points", "draw_points", "PATTERNS", "LIDAR_PRESETS",
            "project", "backproject", "pixel_index", "depth_to_points", "points_to_depth"]
 
 PATTERNS = ("uniform", "sfm", "lidar")
@@ -37,6 +41,9 @@ LIDAR_PRESETS = {
     "hdl32": {"beams": 32, "vertical_fov": (-30.67, 10.67)},
     "vlp16": {"beams": 16, "vertical_fov": (-15.0, 15.0)},
 }
+
+# the presets in the order draw_points indexes them with its random draw (fixed: it decides which LiDAR a seed gets)
+_LIDAR_DRAW_ORDER = ("hdl64", "hdl32", "vlp16")
 
 Points = Union[Tensor, Tuple[Tensor, Tensor]]
 
@@ -353,3 +360,31 @@ def sample_points(pattern: str, depth: Tensor, K: Tensor, n: Optional[int] = Non
         sub = torch.where(ok[..., None], sub, torch.zeros_like(sub))
         return (sub, ok.sum(1)) if isinstance(out, tuple) else sub[0, :int(ok.sum())]
     raise ValueError(f"sample_points: pattern must be one of {PATTERNS}, got {pattern!r}")
+
+
+def draw_points(pattern: str, sample: Dict[str, Tensor], n: int, generator: torch.Generator) -> Tensor:
+    """Camera-frame points of one frame in a named pattern, with every random choice drawn from ``generator``.
+
+    ``lidar`` draws its LiDAR model (one of :data:`LIDAR_PRESETS`, uniformly) and a tilt (uniform in +-3 degrees)
+    first, then thins the scan to at most ``n`` points; ``uniform`` and ``sfm`` use the samplers' defaults.
+
+    Args:
+        pattern: one of :data:`PATTERNS`.
+        sample: dict with ``rgb`` [3, H, W] float in [0, 1], ``depth`` [1, H, W] metres (0 = invalid),
+            ``intrinsics`` [3, 3].
+        n: number of points wanted (>= 0; fewer when the image has fewer valid pixels or features).
+        generator: CPU generator, the only source of randomness.
+
+    Returns:
+        [N, 3] camera-frame points (x right, y down, z forward), metres, in the depth's dtype and device.
+    """
+    depth, K = sample["depth"], sample["intrinsics"]
+    if n == 0:
+        return depth.new_zeros(0, 3)
+    if pattern == "lidar":
+        preset = _LIDAR_DRAW_ORDER[int(torch.randint(len(_LIDAR_DRAW_ORDER), (1,), generator=generator))]
+        pitch = float(torch.empty(1).uniform_(-3.0, 3.0, generator=generator))
+        return sample_points("lidar", depth, K, n, generator=generator, pitch=pitch, **LIDAR_PRESETS[preset])
+    if pattern not in PATTERNS:
+        raise ValueError(f"draw_points: pattern must be one of {PATTERNS}, got {pattern!r}")
+    return sample_points(pattern, depth, K, n, rgb=sample["rgb"], generator=generator)
