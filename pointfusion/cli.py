@@ -291,107 +291,19 @@ def _list_arg(text: str) -> List[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-def _is_colmap_dir(p: Path) -> bool:
-    return p.is_dir() and any((p / f"cameras{ext}").is_file() for ext in (".bin", ".txt"))
-
-
-def _depth_map_points(args, path: Path, depth, image_hw, K):
-    """Camera-frame points of a sparse depth map; one of another size than the image (ARKit's 256x192 beside
-    1920x1440) is back-projected with --depth-intrinsics, or with K scaled to its size."""
-    import numpy as np
-    import torch
-
-    from . import data
-
-    H, W = image_hw
-    h, w = depth.shape
-    if args.depth_intrinsics:
-        Kd = _intrinsics_arg(args.depth_intrinsics, "predict", "--depth-intrinsics")
-    elif (h, w) == (H, W):
-        Kd = K
-    elif abs(W / H - w / h) <= 0.02 * (W / H):
-        Kd = data.depth_grid_intrinsics(K, (H, W), (h, w))
-    else:
-        raise UsageError(f"pointfusion predict: --points {path}: sparse depth is {w}x{h} but --image is {W}x{H} "
-                         "(W x H), another aspect ratio: give the depth camera's --depth-intrinsics")
-    pts = data.depth_to_points(torch.from_numpy(depth), torch.from_numpy(np.asarray(Kd)).float())
-    return pts.numpy().astype(np.float32)
-
-
 def _load_points(args, image_hw, K):
     """(points [N, 3] float32 camera frame, K [3, 3], where K came from) from --points."""
-    import numpy as np
+    from .data.point_files import PointFileError, load_point_file
 
-    from . import data
-
-    path = _file_arg(args.points, "--points", "predict", folder_ok=True)
-    H, W = image_hw
-    suffix = path.suffix.lower()
-    if _is_colmap_dir(path) or (path.is_dir() and _is_colmap_dir(path / "sparse" / "0")):
-        root = path if _is_colmap_dir(path) else path / "sparse" / "0"
-        with _about("--points", root):
-            model = data.read_colmap_model(root)
-        name = args.colmap_image or Path(args.image).name
-        try:
-            view = data.colmap_image_points(model, name)
-        except KeyError as e:
-            raise UsageError(f"pointfusion predict: --points {root}: {e.args[0]} (choose one with --colmap-image)") \
-                from e
-        if tuple(view.size) != (H, W):
-            raise UsageError(f"pointfusion predict: --points {root}: COLMAP's camera of {name} is "
-                             f"{view.size[1]}x{view.size[0]} but --image is {W}x{H} (W x H); pass the image COLMAP "
-                             "reconstructed (undistorted), or matching --intrinsics")
-        return view.points, (K if K is not None else view.intrinsics), \
-            ("--intrinsics" if K is not None else f"the COLMAP camera in {root}")
-    if path.is_dir():
-        raise UsageError(f"pointfusion predict: --points {path}: a folder but not a COLMAP model (no cameras.bin or "
-                         "cameras.txt in it or in sparse/0)")
-    if suffix == ".bin":
-        if not args.calib:
-            raise UsageError(f"pointfusion predict: --points {path}: a KITTI velodyne scan needs --calib "
-                             "(the KITTI calibration file with P2, R0_rect, Tr_velo_to_cam)")
-        calib_path = _file_arg(args.calib, "--calib", "predict")
-        with _about("--calib", args.calib):
-            calib = data.read_kitti_calib(calib_path)
-            K_calib = data.kitti_camera(calib, 2)[0]
-        with _about("--points", args.points):
-            scan = data.read_velodyne_bin(path)
-        with _about("--calib", args.calib):
-            pts = data.velodyne_to_camera(scan, calib)
-        return pts[pts[:, 2] > 0], (K if K is not None else K_calib), \
-            ("--intrinsics" if K is not None else f"P2 of --calib {args.calib}")
-    if K is None:
-        raise UsageError(f"pointfusion predict: --points {path}: give --intrinsics (fx,fy,cx,cy, 9 numbers or "
-                         "a file); only a COLMAP model or a KITTI scan with --calib carries its own")
-    rule = _depth_rule(args, "predict")
-    if suffix == ".ply":
-        with _about("--points", args.points):
-            return data.read_ply(path).points, K, "--intrinsics"
-    if suffix == ".npy":
-        try:
-            a = np.load(path, allow_pickle=False, mmap_mode="r")
-        except Exception as e:  # noqa: BLE001 - numpy raises several types for a broken file
-            raise DataError(f"pointfusion predict: --points {path}: not a readable .npy file "
-                            f"({type(e).__name__}: {e})") from e
-        if a.dtype.kind not in "biuf":
-            raise DataError(f"pointfusion predict: --points {path}: must hold real numbers, got dtype {a.dtype}"
-                            + (" (complex: which part is the point?)" if a.dtype.kind == "c" else ""))
-        if a.ndim == 2 and a.shape[1] == 3 and a.shape != (H, W):
-            return np.array(a, dtype=np.float32), K, "--intrinsics"  # a copy: the mmap is read-only
-        if a.ndim == 2 and a.shape[1] in (4, 6, 7) and a.shape != (H, W):
-            raise DataError(f"pointfusion predict: --points {path}: shape [{a.shape[0]}, {a.shape[1]}] is neither "
-                            f"[N, 3] camera-frame points nor an [H, W] = [{H}, {W}] depth map; for points with "
-                            f"extra columns (reflectance, colour, w) save a[:, :3]")
-        scale = 1.0  # an [H, W] depth map in metres
-    elif suffix in (".png", ".pgm", ".tif", ".tiff"):
-        scale = rule["depth_scale"] if rule["depth_scale"] is not None else (256.0 if args.kitti else 1000.0)
-    else:
-        raise UsageError(f"pointfusion predict: --points {path}: unknown format {suffix!r} (use .ply, .npy "
-                         "[N,3] points or an [H,W] depth map in metres, a sparse depth .png, a KITTI .bin, or a "
-                         "COLMAP model folder)")
-    with _about("--points", args.points):
-        depth = data.read_depth(path, scale, max_depth=rule["max_depth"], invalid=rule["invalid"])
-    return _depth_map_points(args, path, depth, (H, W), K), K, "--intrinsics"
+    _file_arg(args.points, "--points", "predict", folder_ok=True)
+    try:  # the depth options are checked only where the file's format uses them
+        return load_point_file(
+            args.points, image_hw, K, image_name=args.colmap_image or Path(args.image).name, calib=args.calib,
+            kitti=args.kitti, depth_rule=lambda: _depth_rule(args, "predict"),
+            depth_intrinsics=lambda: _intrinsics_arg(args.depth_intrinsics, "predict", "--depth-intrinsics")
+            if args.depth_intrinsics else None)
+    except PointFileError as e:
+        raise (UsageError if e.usage else DataError)(f"pointfusion predict: {e}") from e
 
 
 def _colormap(x):
