@@ -1,12 +1,12 @@
-"""Tests of pointfusion._reference_fkaconv: the LightConvPoint FKAConv oracle, the masked fkaconv
-reference and support sampling. CPU, float64, a few seconds."""
+"""Tests of the FKAConv references in pointfusion.reference: the LightConvPoint FKAConv oracle
+(reference.lightconvpoint), the masked fkaconv reference and support sampling. CPU, float64, a few seconds."""
 import copy
 
 import pytest
 import torch
 from torch.testing import assert_close
 
-from pointfusion._reference_fkaconv import (
+from pointfusion.reference import (
     LCPFKAConv,
     fkaconv,
     lcp_gather,
@@ -76,7 +76,8 @@ def test_lcp_module_has_lightconvpoint_state_dict_layout():
     assert isinstance(layer.norm_radius, torch.nn.Parameter) and not layer.norm_radius.requires_grad
     assert [float(getattr(layer, k).detach()) for k in ("norm_radius", "alpha", "beta")] == [1.0] * 3
     trainable = sum(p.numel() for p in LCPFKAConv(8, 32).parameters() if p.requires_grad)
-    assert trainable == 1138 + 16 * 8 * 32  # fkaconv_spec.md §1.8, bias=False
+    # alpha, beta 2 + fc1 16*3 + fc2, fc3 16*32 each + bn1, bn2 2*16 each = 1138; cv 16*Cin*Cout, bias=False
+    assert trainable == 1138 + 16 * 8 * 32
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,9 +1,73 @@
-"""Helpers shared by the op wrappers."""
+"""Helpers shared by the op wrappers: argument checks, the opt-in reference fallback, dispatch, autocast.
+
+Every error of an op reads ``pointfusion::<op>: <arg> must <rule>, got <value>``, raised through :class:`Checks`:
+``RuntimeError`` for shapes, dtypes and devices, ``ValueError`` for values and scalar arguments
+(docs/conventions.md, "Validation and error messages").
+"""
 from __future__ import annotations
 
-from typing import Optional
+from typing import Callable, NoReturn, Optional, Sequence
 
 import torch
+
+from .. import _config
+
+
+class Checks:
+    """The argument checks of one op; every message is prefixed with ``pointfusion::<op>: ``.
+
+    In fake kernels: ``check(cond, msg)`` raises RuntimeError (shape, dtype, device) unless ``cond``;
+    ``check.value(cond, msg)`` raises ValueError (values, scalar arguments). Both go through ``torch._check`` /
+    ``torch._check_value``, so ``cond`` may be a SymBool. In wrappers (eager code, which torch.compile traces
+    and whose ``torch._check`` closures it cannot convert): ``if bad: check.fail(msg, exc)``, which also builds
+    the message only on failure. ``lengths`` and ``image_size`` serve both.
+
+    Example:
+        >>> check = Checks("knn")
+        >>> check(queries.dim() == 3, f"queries must be [B, M, D], got {list(queries.shape)}")
+    """
+
+    def __init__(self, op: str):
+        self.op = op
+        self.prefix = f"pointfusion::{op}: "
+
+    def __call__(self, cond, msg: str) -> None:
+        torch._check(cond, lambda: self.prefix + msg)
+
+    def value(self, cond, msg: str) -> None:
+        torch._check_value(cond, lambda: self.prefix + msg)
+
+    def fail(self, msg: str, exc: type = RuntimeError) -> NoReturn:
+        raise exc(self.prefix + msg) from None  # from None: a failed conversion's own error is noise
+
+    def lengths(self, name: str, lengths: Optional[torch.Tensor], B, device: torch.device) -> None:
+        """A lengths argument (None = all valid): int64 [B] on ``device``. RuntimeError otherwise."""
+        if lengths is None:
+            return
+        if lengths.dtype != torch.int64:
+            self.fail(f"{name} must be int64, got {lengths.dtype}")
+        if lengths.dim() != 1 or lengths.shape[0] != B:
+            self.fail(f"{name} must be [B] = [{B}], got {list(lengths.shape)}")
+        if lengths.device != device:
+            self.fail(f"{name} must be on {device} like the other inputs, got {lengths.device}")
+
+    def image_size(self, height, width) -> None:
+        """Both sizes of an output grid > 0 (ValueError)."""
+        self.value(height > 0 and width > 0, f"image_size (H, W) must be positive, got ({height}, {width})")
+
+
+def reference_fallback(name: str) -> Optional[Callable]:
+    """The opt-in fallback: ``pointfusion.reference.<name>`` when the user routed the ops to the pure-PyTorch
+    references (``pointfusion.set_use_reference(True)`` or ``POINTFUSION_USE_REFERENCE=1``; warns once), else None
+    (docs/conventions.md, "Reference implementations and the fallback").
+
+    The only way product code reaches ``pointfusion.reference`` (imported here on first use): each op wrapper
+    starts with ``if (ref := reference_fallback("knn")) is not None: return ref(...)``.
+    """
+    if not _config.use_reference():
+        return None
+    from .. import reference
+    return getattr(reference, name)
 
 
 def _any_requires_grad_py(*args) -> bool:
@@ -39,6 +103,19 @@ def value_ranges(*tensors: torch.Tensor) -> list:
     return [(flat[2 * i], flat[2 * i + 1]) for i in range(len(tensors))]
 
 
+def check_ranges(op: str, checks: Sequence[tuple]) -> None:
+    """Value checks of integer tensors with one device sync for all of them: each ``(name, t, low, high,
+    interval)`` needs every entry of ``t`` in [low, high]; the first bad one (in list order) raises
+    ``pointfusion::<op>: <name> must lie in <interval>, got values in [lo, hi]`` (ValueError). Empty tensors and
+    None pass."""
+    checks = [c for c in checks if c[1] is not None and c[1].numel()]
+    if not checks:
+        return
+    for (name, _, low, high, interval), (lo, hi) in zip(checks, value_ranges(*(c[1] for c in checks))):
+        if lo < low or hi > high:
+            Checks(op).fail(f"{name} must lie in {interval}, got values in [{lo}, {hi}]", ValueError)
+
+
 def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], size: int, size_name: str) -> None:
     """Value check of a lengths tensor on an accelerator (the C++ CPU kernels check CPU tensors themselves).
 
@@ -50,17 +127,13 @@ def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], si
 def check_lengths_values_all(op: str, checks: list) -> None:
     """:func:`check_lengths_values` of several ``(name, lengths, size, size_name)`` at once, with one device sync
     for all of them; the first bad one (in list order) raises."""
-    checks = [c for c in checks if c[1] is not None and c[1].device.type != "cpu" and c[1].numel()]
-    if not checks:
-        return
-    for (name, _, size, size_name), (lo, hi) in zip(checks, value_ranges(*(c[1] for c in checks))):
-        if lo < 0 or hi > size:
-            raise ValueError(f"pointfusion::{op}: {name} must lie in [0, {size_name}] = [0, {size}], "
-                             f"got values in [{lo}, {hi}]")
+    check_ranges(op, [(name, t, 0, size, f"[0, {size_name}] = [0, {size}]") for name, t, size, size_name in checks
+                      if t is not None and t.device.type != "cpu"])
 
 
 def register_autocast_fp32(op: str) -> None:
-    """Under autocast, run ``op`` on float32 inputs (coordinates and depths stay float32, house_style §4.8)."""
+    """Under autocast, run ``op`` on float32 inputs (coordinates and depths stay float32: docs/conventions.md,
+    "Mixed precision")."""
     if not hasattr(torch.library, "register_autocast"):  # torch < 2.5: callers cast themselves
         return
     for device_type in ("cuda", "cpu"):
@@ -70,11 +143,8 @@ def register_autocast_fp32(op: str) -> None:
 def check_pix_values(op: str, pix: torch.Tensor, size: int) -> None:
     """Value check of a pixel-index tensor on an accelerator: every entry in [-1, size) (the C++ CPU kernels check
     CPU tensors themselves). Synchronises with the device: callers skip it when validation is off."""
-    if pix.device.type == "cpu" or pix.numel() == 0:
-        return
-    (lo, hi), = value_ranges(pix)
-    if lo < -1 or hi >= size:
-        raise ValueError(f"pointfusion::{op}: pix must lie in [-1, H*W) = [-1, {size}), got values in [{lo}, {hi}]")
+    if pix.device.type != "cpu":
+        check_ranges(op, [("pix", pix, -1, size - 1, f"[-1, H*W) = [-1, {size})")])
 
 
 def image_size_arg(op: str, image_size) -> tuple:
@@ -82,5 +152,5 @@ def image_size_arg(op: str, image_size) -> tuple:
     try:
         H, W = image_size
     except (TypeError, ValueError):
-        raise ValueError(f"pointfusion::{op}: image_size must be (H, W), got {image_size!r}") from None
+        Checks(op).fail(f"image_size must be (H, W), got {image_size!r}", ValueError)
     return H, W

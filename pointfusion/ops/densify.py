@@ -13,13 +13,13 @@ from typing import NamedTuple, Optional, Sequence
 import torch
 from torch import Tensor
 
-from .. import _config, reference
-from ._common import check_lengths_values, image_size_arg, register_autocast_fp32
+from .. import _config
+from ._common import Checks, check_lengths_values, image_size_arg, reference_fallback, register_autocast_fp32
 from .projection import project_points
 
 __all__ = ["Densified", "densify", "densify_uv"]
 
-_OP = "pointfusion::densify"
+_CHECK = Checks("densify")
 
 
 class Densified(NamedTuple):
@@ -42,7 +42,8 @@ def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths:
     Per pixel centre q and per angular sector around q (``sectors`` = 1, 4 quadrants or 8 octants), the nearest
     valid point is found (ties: the lower index); the pixel's depth is the inverse-distance weighted mean of
     these (at most ``sectors``) depths, with weights ``(d2 + 1e-12)^(-power / 2)`` (d2 the squared distance in
-    pixels), so a point on a pixel centre reproduces its depth. Exact rules: :func:`pointfusion.reference.densify`.
+    pixels), so a point on a pixel centre reproduces its depth. Exact rules: :func:`pointfusion.reference.densify`,
+    which the opt-in reference fallback (``pointfusion.set_use_reference(True)``) runs instead.
 
     A point is valid when it lies inside ``lengths``, ``uv`` and ``depth`` are finite, ``depth > 0`` and ``uv``
     is inside the pixel area ``[-0.5, W - 0.5) x [-0.5, H - 0.5)``; other points are ignored (not an error).
@@ -65,18 +66,18 @@ def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths:
         >>> fill, dist = pointfusion.ops.densify_uv(uv, z, (32, 48))
     """
     H, W = image_size_arg("densify", image_size)
-    if _config.use_reference():
-        return Densified(*reference.densify(uv, depth, (H, W), lengths=lengths, sectors=sectors, power=power))
+    if (ref := reference_fallback("densify")) is not None:
+        return Densified(*ref(uv, depth, (H, W), lengths=lengths, sectors=sectors, power=power))
     if _config.syncing_checks_active() and isinstance(uv, Tensor) and uv.dim() == 3:
         check_lengths_values("densify", "lengths", lengths, uv.shape[1], "N")
     if isinstance(power, bool) or not isinstance(power, (int, float)):
-        raise ValueError(f"{_OP}: power must be a finite number >= 0, got {power!r}")
+        _CHECK.fail(f"power must be a finite number >= 0, got {power!r}", ValueError)
     try:
         if isinstance(sectors, bool):
             raise TypeError
         sectors = operator.index(sectors)                  # int, numpy and 0-dim torch integers
     except TypeError:
-        raise ValueError(f"{_OP}: sectors must be 1, 4 or 8, got {sectors!r}") from None
+        _CHECK.fail(f"sectors must be 1, 4 or 8, got {sectors!r}", ValueError)
     with torch.no_grad():
         dense, dist = torch.ops.pointfusion.densify.default(uv.detach(), depth.detach(), lengths, H, W, sectors,
                                                             float(power))
@@ -101,8 +102,8 @@ def densify(points: Tensor, intrinsics: Tensor, image_size: Sequence[int], *, le
     """
     H, W = image_size_arg("densify", image_size)
     if not isinstance(points, Tensor) or points.dim() != 3 or points.shape[2] != 3:
-        raise ValueError(f"{_OP}: points must be a [B, N, 3] tensor, got "
-                         f"{list(points.shape) if isinstance(points, Tensor) else type(points).__name__}")
+        _CHECK.fail("points must be a [B, N, 3] tensor, got "
+                    f"{list(points.shape) if isinstance(points, Tensor) else type(points).__name__}", ValueError)
     out_dtype = points.dtype
     compute = torch.float64 if points.dtype == torch.float64 else torch.float32
     with torch.no_grad():
@@ -114,29 +115,20 @@ def densify(points: Tensor, intrinsics: Tensor, image_size: Sequence[int], *, le
 
 
 # ---- fake kernel: the same checks as csrc/densify.cpp, then the output shapes --------------------------------------
-def _check(cond, msg: str) -> None:
-    torch._check(cond, lambda: f"{_OP}: {msg}")
-
-
 @torch.library.register_fake("pointfusion::densify")
 def _densify_fake(uv, depth, lengths, height, width, sectors, power):
-    _check(uv.dim() == 3 and uv.shape[2] == 2, f"uv must be [B, N, 2], got {list(uv.shape)}")
-    _check(uv.dtype.is_floating_point, f"uv must be float16, bfloat16, float32 or float64, got {uv.dtype}")
+    check = _CHECK
+    check(uv.dim() == 3 and uv.shape[2] == 2, f"uv must be [B, N, 2], got {list(uv.shape)}")
+    check(uv.dtype.is_floating_point, f"uv must be float16, bfloat16, float32 or float64, got {uv.dtype}")
     B, N = uv.shape[0], uv.shape[1]
-    _check(depth.dim() == 2 and depth.shape[0] == B and depth.shape[1] == N,
-           f"depth must be [B, N] = [{B}, {N}] like uv, got {list(depth.shape)}")
-    _check(depth.dtype == uv.dtype, f"uv and depth must have the same dtype, got {uv.dtype} and {depth.dtype}")
-    _check(depth.device == uv.device, f"uv and depth must be on the same device, got {uv.device} and {depth.device}")
-    if lengths is not None:
-        _check(lengths.dtype == torch.int64, f"lengths must be int64, got {lengths.dtype}")
-        _check(lengths.dim() == 1 and lengths.shape[0] == B, f"lengths must be [B] = [{B}], got {list(lengths.shape)}")
-        _check(lengths.device == uv.device,
-               f"lengths must be on {uv.device} like the other inputs, got {lengths.device}")
-    torch._check_value(height > 0 and width > 0,
-                       lambda: f"{_OP}: image_size (H, W) must be positive, got ({height}, {width})")
-    torch._check_value(sectors in (1, 4, 8), lambda: f"{_OP}: sectors must be 1, 4 or 8, got {sectors}")
-    torch._check_value(math.isfinite(power) and power >= 0,
-                       lambda: f"{_OP}: power must be a finite number >= 0, got {power}")
+    check(depth.dim() == 2 and depth.shape[0] == B and depth.shape[1] == N,
+          f"depth must be [B, N] = [{B}, {N}] like uv, got {list(depth.shape)}")
+    check(depth.dtype == uv.dtype, f"uv and depth must have the same dtype, got {uv.dtype} and {depth.dtype}")
+    check(depth.device == uv.device, f"uv and depth must be on the same device, got {uv.device} and {depth.device}")
+    check.lengths("lengths", lengths, B, uv.device)
+    check.image_size(height, width)
+    check.value(sectors in (1, 4, 8), f"sectors must be 1, 4 or 8, got {sectors}")
+    check.value(math.isfinite(power) and power >= 0, f"power must be a finite number >= 0, got {power}")
     return uv.new_empty((B, 1, height, width)), uv.new_empty((B, 1, height, width))
 
 

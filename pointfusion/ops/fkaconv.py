@@ -32,8 +32,8 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from .. import _config, reference
-from ._common import call_op, register_autocast_fp32, value_ranges
+from .. import _config
+from ._common import Checks, call_op, check_ranges, reference_fallback, register_autocast_fp32
 
 __all__ = ["fkaconv"]
 
@@ -46,77 +46,65 @@ _WEIGHT_KEYS = ("fc1", "fc2", "fc3", "bn1_weight", "bn1_bias", "bn2_weight", "bn
 _ALWAYS_CHECKED = ("cpu",)
 
 
-def _fail(msg: str, exc=RuntimeError):
-    raise exc(f"pointfusion::fkaconv: {msg}")
-
-
-def _check_lengths_arg(name: str, lengths: Optional[Tensor], B: int, device) -> None:
-    if lengths is None:
-        return
-    if lengths.dtype != torch.int64:
-        _fail(f"{name} must be int64, got {lengths.dtype}")
-    if lengths.dim() != 1 or lengths.shape[0] != B:
-        _fail(f"{name} must be [B] = [{B}], got {list(lengths.shape)}")
-    if lengths.device != device:
-        _fail(f"{name} must be on {device} like the other inputs, got {lengths.device}")
+_CHECK = Checks("fkaconv")
 
 
 def _check_args(x, pos, support, idx, weights, lengths, support_lengths):
     """Shape, dtype and device checks of :func:`fkaconv` (RuntimeError), before any computation."""
     if x.dim() != 3:
-        _fail(f"x must be [B, Cin, N], got {list(x.shape)}")
+        _CHECK.fail(f"x must be [B, Cin, N], got {list(x.shape)}")
     B, Cin, N = x.shape
     if pos.dim() != 3 or tuple(pos.shape) != (B, 3, N):
-        _fail(f"pos must be [B, 3, N] = [{B}, 3, {N}], got {list(pos.shape)}")
+        _CHECK.fail(f"pos must be [B, 3, N] = [{B}, 3, {N}], got {list(pos.shape)}")
     if support.dim() != 3 or support.shape[0] != B or support.shape[1] != 3:
-        _fail(f"support must be [B, 3, M] with B = {B}, got {list(support.shape)}")
+        _CHECK.fail(f"support must be [B, 3, M] with B = {B}, got {list(support.shape)}")
     M = support.shape[2]
     if idx.dim() != 3 or idx.shape[0] != B or idx.shape[1] != M:
-        _fail(f"idx must be [B, M, K] = [{B}, {M}, K], got {list(idx.shape)}")
+        _CHECK.fail(f"idx must be [B, M, K] = [{B}, {M}, K], got {list(idx.shape)}")
     if idx.dtype != torch.int64:
-        _fail(f"idx must be int64, got {idx.dtype}")
+        _CHECK.fail(f"idx must be int64, got {idx.dtype}")
     if pos.dtype not in (torch.float32, torch.float64):
-        _fail(f"pos must be float32 or float64, got {pos.dtype}")
+        _CHECK.fail(f"pos must be float32 or float64, got {pos.dtype}")
     if support.dtype != pos.dtype:
-        _fail(f"support must have the dtype of pos ({pos.dtype}), got {support.dtype}")
+        _CHECK.fail(f"support must have the dtype of pos ({pos.dtype}), got {support.dtype}")
     if not x.dtype.is_floating_point:
-        _fail(f"x must be a floating-point tensor, got {x.dtype}")
+        _CHECK.fail(f"x must be a floating-point tensor, got {x.dtype}")
     for name, t in (("x", x), ("support", support), ("idx", idx)):
         if t.device != pos.device:
-            _fail(f"{name} must be on the device of pos ({pos.device}), got {t.device}")
-    _check_lengths_arg("lengths", lengths, B, pos.device)
-    _check_lengths_arg("support_lengths", support_lengths, B, pos.device)
+            _CHECK.fail(f"{name} must be on the device of pos ({pos.device}), got {t.device}")
+    _CHECK.lengths("lengths", lengths, B, pos.device)
+    _CHECK.lengths("support_lengths", support_lengths, B, pos.device)
 
     missing = [k for k in _WEIGHT_KEYS if k not in weights]
     if missing:
-        _fail(f"weights lacks {missing}")
+        _CHECK.fail(f"weights lacks {missing}")
     fc1 = weights["fc1"]
     if fc1.dim() not in (2, 4) or fc1.shape[1] != 3 or fc1.numel() != fc1.shape[0] * 3 or fc1.shape[0] < 1:
-        _fail(f"weights['fc1'] must be [S, 3] (or Conv2d [S, 3, 1, 1]), got {list(fc1.shape)}")
+        _CHECK.fail(f"weights['fc1'] must be [S, 3] (or Conv2d [S, 3, 1, 1]), got {list(fc1.shape)}")
     S = fc1.shape[0]
     for key in ("fc2", "fc3"):
         t = weights[key]
         if t.dim() not in (2, 4) or tuple(t.shape[:2]) != (S, 2 * S) or t.numel() != 2 * S * S:
-            _fail(f"weights['{key}'] must be [S, 2S] = [{S}, {2 * S}] (or Conv2d [S, 2S, 1, 1]), got "
-                  f"{list(t.shape)}")
+            _CHECK.fail(f"weights['{key}'] must be [S, 2S] = [{S}, {2 * S}] (or Conv2d [S, 2S, 1, 1]), got "
+                        f"{list(t.shape)}")
     for key in ("bn1_weight", "bn1_bias", "bn2_weight", "bn2_bias"):
         if tuple(weights[key].shape) != (S,):
-            _fail(f"weights['{key}'] must be [S] = [{S}], got {list(weights[key].shape)}")
+            _CHECK.fail(f"weights['{key}'] must be [S] = [{S}], got {list(weights[key].shape)}")
     for key in ("alpha", "beta", "norm_radius"):
         if weights[key].numel() != 1:
-            _fail(f"weights['{key}'] must have one element, got {list(weights[key].shape)}")
+            _CHECK.fail(f"weights['{key}'] must have one element, got {list(weights[key].shape)}")
     cv = weights["cv_weight"]
     if not (cv.dim() == 3 and tuple(cv.shape[1:]) == (Cin, S)) and \
             not (cv.dim() == 4 and tuple(cv.shape[1:]) == (Cin, 1, S)):
-        _fail(f"weights['cv_weight'] must be [Cout, Cin, S] = [Cout, {Cin}, {S}] (or Conv2d [Cout, Cin, 1, S]), "
-              f"got {list(cv.shape)}")
+        _CHECK.fail(f"weights['cv_weight'] must be [Cout, Cin, S] = [Cout, {Cin}, {S}] "
+                    f"(or Conv2d [Cout, Cin, 1, S]), got {list(cv.shape)}")
     bias = weights["cv_bias"]
     if bias is not None and tuple(bias.shape) != (cv.shape[0],):
-        _fail(f"weights['cv_bias'] must be [Cout] = [{cv.shape[0]}] or None, got {list(bias.shape)}")
+        _CHECK.fail(f"weights['cv_bias'] must be [Cout] = [{cv.shape[0]}] or None, got {list(bias.shape)}")
     for key in _WEIGHT_KEYS:
         t = weights[key]
         if t is not None and t.device != pos.device:
-            _fail(f"weights['{key}'] must be on the device of pos ({pos.device}), got {t.device}")
+            _CHECK.fail(f"weights['{key}'] must be on the device of pos ({pos.device}), got {t.device}")
 
 
 def _check_values(idx: Tensor, N: int, lengths, support_lengths, M: int) -> None:
@@ -126,23 +114,17 @@ def _check_values(idx: Tensor, N: int, lengths, support_lengths, M: int) -> None
         return
     if idx.device.type not in _ALWAYS_CHECKED and not _config.validation_enabled():
         return
-    checks = [(name, t, 0, size, f"[0, {size_name}] = [0, {size}]") for name, t, size, size_name in
-              (("lengths", lengths, N, "N"), ("support_lengths", support_lengths, M, "M"))
-              if t is not None and t.numel()]
-    if idx.numel():
-        checks.append(("idx", idx, -1, N - 1, f"[-1, N) = [-1, {N})"))
-    if not checks:
-        return
-    for (name, _, low, high, interval), (lo, hi) in zip(checks, value_ranges(*(c[1] for c in checks))):
-        if lo < low or hi > high:  # the first bad argument, in argument order
-            _fail(f"{name} must lie in {interval}, got values in [{lo}, {hi}]", ValueError)
+    check_ranges("fkaconv", [("lengths", lengths, 0, N, f"[0, N] = [0, {N}]"),
+                             ("support_lengths", support_lengths, 0, M, f"[0, M] = [0, {M}]"),
+                             ("idx", idx, -1, N - 1, f"[-1, N) = [-1, {N})")])  # the first bad one raises
 
 
 def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[str, Optional[Tensor]], *,
             lengths: Optional[Tensor] = None, support_lengths: Optional[Tensor] = None, training: bool = False,
             momentum: float = 0.1, eps: float = 1e-5) -> tuple[Tensor, Tensor]:
     """FKAConv of padded, variable-length clouds with the fused kernels: the functional form of
-    :class:`pointfusion.nn.FKAConv`, with the contract of :func:`pointfusion.reference.fkaconv`.
+    :class:`pointfusion.nn.FKAConv`, with the contract of :func:`pointfusion.reference.fkaconv` (which the opt-in
+    reference fallback, ``pointfusion.set_use_reference(True)``, runs instead).
 
     A point (input or support) is valid when its index is below its cloud's length and its coordinates are
     finite. A neighbour entry ``idx[b, m, k]`` is valid when it names a valid point and its support point is
@@ -174,9 +156,9 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
     Raises:
         RuntimeError: bad shapes, dtypes or devices. ValueError: lengths or idx values out of range.
     """
-    if _config.use_reference():
-        return reference.fkaconv(x, pos, support, idx, weights, lengths=lengths, support_lengths=support_lengths,
-                                 training=training, momentum=momentum, eps=eps)
+    if (ref := reference_fallback("fkaconv")) is not None:
+        return ref(x, pos, support, idx, weights, lengths=lengths, support_lengths=support_lengths,
+                   training=training, momentum=momentum, eps=eps)
     _check_args(x, pos, support, idx, weights, lengths, support_lengths)
     B, Cin, N = x.shape
     M, K = idx.shape[1], idx.shape[2]
@@ -285,69 +267,66 @@ def _as_dtype(t: Optional[Tensor], dtype: torch.dtype) -> Optional[Tensor]:
 
 
 # ---- fake kernels: the same checks as csrc/fkaconv.cpp, then the output shapes -------------------------------------
-def _c(op: str, cond, msg: str) -> None:
-    torch._check(cond, lambda: f"pointfusion::{op}: {msg}")
+def _check_same(check: Checks, name: str, t: Tensor, u: Tensor) -> None:
+    check(t.dtype == u.dtype, f"{name} must have the dtype of u ({u.dtype}), got {t.dtype}")
+    check(t.device == u.device, f"{name} must be on the device of u ({u.device}), got {t.device}")
 
 
-def _check_same(op: str, name: str, t: Tensor, u: Tensor) -> None:
-    _c(op, t.dtype == u.dtype, f"{name} must have the dtype of u ({u.dtype}), got {t.dtype}")
-    _c(op, t.device == u.device, f"{name} must be on the device of u ({u.device}), got {t.device}")
-
-
-def _check_inputs(op, x, u, w, idx, fc1, norm1, fc2, norm2, fc3) -> None:
-    _c(op, u.dim() == 4 and u.shape[3] == 3, f"u must be [B, M, K, 3], got {list(u.shape)}")
-    _c(op, u.dtype in (torch.float32, torch.float64), f"u must be float32 or float64, got {u.dtype}")
+def _check_inputs(check: Checks, x, u, w, idx, fc1, norm1, fc2, norm2, fc3) -> None:
+    check(u.dim() == 4 and u.shape[3] == 3, f"u must be [B, M, K, 3], got {list(u.shape)}")
+    check(u.dtype in (torch.float32, torch.float64), f"u must be float32 or float64, got {u.dtype}")
     B, M, K = u.shape[0], u.shape[1], u.shape[2]
-    _c(op, w.dim() == 3 and tuple(w.shape) == (B, M, K), f"w must be [B, M, K] = [{B}, {M}, {K}], got {list(w.shape)}")
-    _c(op, idx.dim() == 3 and tuple(idx.shape) == (B, M, K),
-       f"idx must be [B, M, K] = [{B}, {M}, {K}], got {list(idx.shape)}")
-    _c(op, idx.dtype == torch.int64, f"idx must be int64, got {idx.dtype}")
-    _c(op, fc1.dim() == 2 and fc1.shape[1] == 3 and fc1.shape[0] >= 1,
-       f"fc1 must be [S, 3] with S >= 1, got {list(fc1.shape)}")
+    check(w.dim() == 3 and tuple(w.shape) == (B, M, K), f"w must be [B, M, K] = [{B}, {M}, {K}], got {list(w.shape)}")
+    check(idx.dim() == 3 and tuple(idx.shape) == (B, M, K),
+          f"idx must be [B, M, K] = [{B}, {M}, {K}], got {list(idx.shape)}")
+    check(idx.dtype == torch.int64, f"idx must be int64, got {idx.dtype}")
+    check(fc1.dim() == 2 and fc1.shape[1] == 3 and fc1.shape[0] >= 1,
+          f"fc1 must be [S, 3] with S >= 1, got {list(fc1.shape)}")
     S = fc1.shape[0]
-    _c(op, norm1.dim() == 3 and tuple(norm1.shape) == (B, 3, S),
-       f"norm1 must be [B, 3, S] = [{B}, 3, {S}], got {list(norm1.shape)}")
-    _c(op, fc2.dim() == 2 and tuple(fc2.shape) == (S, 2 * S), f"fc2 must be [S, 2S] = [{S}, {2 * S}], got {list(fc2.shape)}")
+    check(norm1.dim() == 3 and tuple(norm1.shape) == (B, 3, S),
+          f"norm1 must be [B, 3, S] = [{B}, 3, {S}], got {list(norm1.shape)}")
+    check(fc2.dim() == 2 and tuple(fc2.shape) == (S, 2 * S),
+          f"fc2 must be [S, 2S] = [{S}, {2 * S}], got {list(fc2.shape)}")
     if norm2 is not None:
-        _c(op, norm2.dim() == 3 and tuple(norm2.shape) == (B, 3, S),
-           f"norm2 must be [B, 3, S] = [{B}, 3, {S}], got {list(norm2.shape)}")
+        check(norm2.dim() == 3 and tuple(norm2.shape) == (B, 3, S),
+              f"norm2 must be [B, 3, S] = [{B}, 3, {S}], got {list(norm2.shape)}")
     if fc3 is not None:
-        _c(op, fc3.dim() == 2 and tuple(fc3.shape) == (S, 2 * S),
-           f"fc3 must be [S, 2S] = [{S}, {2 * S}], got {list(fc3.shape)}")
+        check(fc3.dim() == 2 and tuple(fc3.shape) == (S, 2 * S),
+              f"fc3 must be [S, 2S] = [{S}, {2 * S}], got {list(fc3.shape)}")
     if x is not None:
-        _c(op, x.dim() == 3 and x.shape[0] == B, f"x must be [B, N, Cin] with B = {B}, got {list(x.shape)}")
-        _check_same(op, "x", x, u)
-    _check_same(op, "w", w, u)
-    _c(op, idx.device == u.device, f"idx must be on the device of u ({u.device}), got {idx.device}")
+        check(x.dim() == 3 and x.shape[0] == B, f"x must be [B, N, Cin] with B = {B}, got {list(x.shape)}")
+        _check_same(check, "x", x, u)
+    _check_same(check, "w", w, u)
+    check(idx.device == u.device, f"idx must be on the device of u ({u.device}), got {idx.device}")
     for name, t in (("fc1", fc1), ("norm1", norm1), ("fc2", fc2), ("norm2", norm2), ("fc3", fc3)):
         if t is not None:
-            _check_same(op, name, t, u)
+            _check_same(check, name, t, u)
     if u.device.type == "cpu":
-        _c(op, S <= 64, f"the CPU kernels support S <= 64 kernel elements, got S = {S}")
+        check(S <= 64, f"the CPU kernels support S <= 64 kernel elements, got S = {S}")
     elif u.device.type == "cuda":
-        _c(op, S == 16, f"the CUDA kernels support S = 16 kernel elements, got S = {S}")
-        _c(op, B <= 65535, f"the CUDA kernels support B <= 65535, got B = {B}")
+        check(S == 16, f"the CUDA kernels support S = 16 kernel elements, got S = {S}")
+        check(B <= 65535, f"the CUDA kernels support B <= 65535, got B = {B}")
 
 
-def _check_like(op: str, name: str, t: Tensor, sizes: tuple, u: Tensor) -> None:
-    _c(op, tuple(t.shape) == tuple(sizes), f"{name} must be {list(sizes)}, got {list(t.shape)}")
-    _check_same(op, name, t, u)
+def _check_like(check: Checks, name: str, t: Tensor, sizes: tuple, u: Tensor) -> None:
+    check(tuple(t.shape) == tuple(sizes), f"{name} must be {list(sizes)}, got {list(t.shape)}")
+    _check_same(check, name, t, u)
 
 
 @torch.library.register_fake("pointfusion::fkaconv_stats")
 def _stats_fake(u, w, idx, fc1, norm1, fc2):
-    _check_inputs("fkaconv_stats", None, u, w, idx, fc1, norm1, fc2, None, None)
+    _check_inputs(Checks("fkaconv_stats"), None, u, w, idx, fc1, norm1, fc2, None, None)
     shape = (u.shape[0], u.shape[1], fc1.shape[0])
     return u.new_empty(shape), u.new_empty(shape)
 
 
 @torch.library.register_fake("pointfusion::_fkaconv_stats_backward")
 def _stats_backward_fake(grad_mean, grad_m2, mean, u, w, idx, fc1, norm1, fc2):
-    op = "_fkaconv_stats_backward"
-    _check_inputs(op, None, u, w, idx, fc1, norm1, fc2, None, None)
+    check = Checks("_fkaconv_stats_backward")
+    _check_inputs(check, None, u, w, idx, fc1, norm1, fc2, None, None)
     shape = (u.shape[0], u.shape[1], fc1.shape[0])
     for name, t in (("grad_mean", grad_mean), ("grad_m2", grad_m2), ("mean", mean)):
-        _check_like(op, name, t, shape, u)
+        _check_like(check, name, t, shape, u)
     return (torch.empty_like(u, memory_format=torch.contiguous_format),
             torch.empty_like(w, memory_format=torch.contiguous_format),
             fc1.new_empty(fc1.shape), norm1.new_empty(norm1.shape), fc2.new_empty(fc2.shape))
@@ -355,15 +334,15 @@ def _stats_backward_fake(grad_mean, grad_m2, mean, u, w, idx, fc1, norm1, fc2):
 
 @torch.library.register_fake("pointfusion::fkaconv_aggregate")
 def _aggregate_fake(x, u, w, idx, fc1, norm1, fc2, norm2, fc3):
-    _check_inputs("fkaconv_aggregate", x, u, w, idx, fc1, norm1, fc2, norm2, fc3)
+    _check_inputs(Checks("fkaconv_aggregate"), x, u, w, idx, fc1, norm1, fc2, norm2, fc3)
     return u.new_empty((u.shape[0], u.shape[1], fc1.shape[0], x.shape[2]))
 
 
 @torch.library.register_fake("pointfusion::_fkaconv_aggregate_backward")
 def _aggregate_backward_fake(grad_F, x, u, w, idx, fc1, norm1, fc2, norm2, fc3):
-    op = "_fkaconv_aggregate_backward"
-    _check_inputs(op, x, u, w, idx, fc1, norm1, fc2, norm2, fc3)
-    _check_like(op, "grad_F", grad_F, (u.shape[0], u.shape[1], fc1.shape[0], x.shape[2]), u)
+    check = Checks("_fkaconv_aggregate_backward")
+    _check_inputs(check, x, u, w, idx, fc1, norm1, fc2, norm2, fc3)
+    _check_like(check, "grad_F", grad_F, (u.shape[0], u.shape[1], fc1.shape[0], x.shape[2]), u)
     return tuple(torch.empty_like(t, memory_format=torch.contiguous_format)
                  for t in (x, u, w, fc1, norm1, fc2, norm2, fc3))
 
@@ -399,7 +378,7 @@ def _aggregate_backward(ctx, grad_F):
 
 def _no_double_backward(op: str):
     def backward(ctx, *grads):
-        raise RuntimeError(f"pointfusion::{op}: double backward is not supported")
+        Checks(op).fail("double backward is not supported")
 
     return backward
 

@@ -6,8 +6,8 @@ from typing import NamedTuple, Optional
 import torch
 from torch import Tensor
 
-from .. import _config, reference
-from ._common import call_op, check_lengths_values_all, register_autocast_fp32
+from .. import _config
+from ._common import Checks, call_op, check_lengths_values_all, reference_fallback, register_autocast_fp32
 
 __all__ = ["KNN", "knn"]
 
@@ -26,7 +26,7 @@ class KNN(NamedTuple):
 
 
 def knn(queries: Tensor, points: Tensor, k: int, *, queries_lengths: Optional[Tensor] = None,
-        points_lengths: Optional[Tensor] = None, return_sorted: bool = True) -> KNN:
+        points_lengths: Optional[Tensor] = None) -> KNN:
     """Exact k nearest neighbours of each query among the points of its own cloud.
 
     Args:
@@ -35,25 +35,23 @@ def knn(queries: Tensor, points: Tensor, k: int, *, queries_lengths: Optional[Te
         k: number of neighbours, > 0. May exceed the number of valid points: the rest is -1 / inf.
         queries_lengths: optional int64 [B], valid queries per cloud (default M); later rows get -1 / inf.
         points_lengths: optional int64 [B], valid points per cloud (default N); later points are never found.
-        return_sorted: accepted for pytorch3d compatibility. The kernels keep their lists sorted at no extra
-            cost, so the result is always sorted.
 
     Returns:
-        :class:`KNN` ``(dist, idx)``, both [B, M, k]; ties broken by the lower point index.
+        :class:`KNN` ``(dist, idx)``, both [B, M, k], sorted by distance; ties broken by the lower point index.
 
     Points and queries with a NaN/inf coordinate are invalid: never neighbours; an invalid query gets -1 / inf.
     A query that is also a point finds itself at distance 0. float16/bfloat16 inputs are computed in float32;
     under autocast the op runs in float32. Forward and backward are deterministic on the CPU; on CUDA the
     forward is deterministic and the backward uses ``index_add_`` (deterministic when
-    ``torch.use_deterministic_algorithms(True)``).
+    ``torch.use_deterministic_algorithms(True)``). With the opt-in reference fallback
+    (``pointfusion.set_use_reference(True)``) it runs :func:`pointfusion.reference.knn` instead.
 
     Example:
         >>> pts = torch.rand(2, 1000, 3)
         >>> dist, idx = pointfusion.ops.knn(pts, pts, 16)   # self included, at distance 0
     """
-    if _config.use_reference():
-        return KNN(*reference.knn(queries, points, k, queries_lengths=queries_lengths,
-                                  points_lengths=points_lengths))
+    if (ref := reference_fallback("knn")) is not None:
+        return KNN(*ref(queries, points, k, queries_lengths=queries_lengths, points_lengths=points_lengths))
     if _config.syncing_checks_active() and queries.dim() == 3 and points.dim() == 3:
         check_lengths_values_all("knn", [("queries_lengths", queries_lengths, queries.shape[1], "M"),
                                          ("points_lengths", points_lengths, points.shape[1], "N")])
@@ -62,35 +60,24 @@ def knn(queries: Tensor, points: Tensor, k: int, *, queries_lengths: Optional[Te
 
 
 # ---- fake kernel: the same checks as csrc/knn.cpp, then the output shapes ---------------------------------------
-def _check(cond: bool, msg: str) -> None:
-    torch._check(cond, lambda: f"pointfusion::knn: {msg}")
-
-
-def _check_lengths(lengths: Optional[Tensor], name: str, B: int, device: torch.device) -> None:
-    if lengths is None:
-        return
-    _check(lengths.dtype == torch.int64, f"{name} must be int64, got {lengths.dtype}")
-    _check(lengths.dim() == 1 and lengths.shape[0] == B, f"{name} must be [B] = [{B}], got {list(lengths.shape)}")
-    _check(lengths.device == device, f"{name} must be on {device} like the other inputs, got {lengths.device}")
-
-
 @torch.library.register_fake("pointfusion::knn")
 def _knn_fake(queries, points, queries_lengths, points_lengths, k):
-    _check(queries.dim() == 3, f"queries must be [B, M, D], got {list(queries.shape)}")
-    _check(points.dim() == 3, f"points must be [B, N, D], got {list(points.shape)}")
-    _check(queries.shape[0] == points.shape[0],
+    check = Checks("knn")
+    check(queries.dim() == 3, f"queries must be [B, M, D], got {list(queries.shape)}")
+    check(points.dim() == 3, f"points must be [B, N, D], got {list(points.shape)}")
+    check(queries.shape[0] == points.shape[0],
            f"queries and points must have the same batch size B, got {queries.shape[0]} and {points.shape[0]}")
-    _check(queries.shape[2] == points.shape[2],
+    check(queries.shape[2] == points.shape[2],
            f"queries and points must have the same point dimension D, got {queries.shape[2]} and {points.shape[2]}")
-    _check(queries.shape[2] >= 1, f"point dimension D must be >= 1, got {queries.shape[2]}")
-    _check(queries.dtype.is_floating_point, f"queries must be a floating-point tensor, got {queries.dtype}")
-    _check(queries.dtype == points.dtype,
+    check(queries.shape[2] >= 1, f"point dimension D must be >= 1, got {queries.shape[2]}")
+    check(queries.dtype.is_floating_point, f"queries must be a floating-point tensor, got {queries.dtype}")
+    check(queries.dtype == points.dtype,
            f"queries and points must have the same dtype, got {queries.dtype} and {points.dtype}")
-    _check(queries.device == points.device,
+    check(queries.device == points.device,
            f"queries and points must be on the same device, got {queries.device} and {points.device}")
-    torch._check_value(k > 0, lambda: f"pointfusion::knn: k must be > 0, got {k}")
-    _check_lengths(queries_lengths, "queries_lengths", queries.shape[0], queries.device)
-    _check_lengths(points_lengths, "points_lengths", queries.shape[0], queries.device)
+    check.value(k > 0, f"k must be > 0, got {k}")
+    check.lengths("queries_lengths", queries_lengths, queries.shape[0], queries.device)
+    check.lengths("points_lengths", points_lengths, queries.shape[0], queries.device)
     B, M = queries.shape[0], queries.shape[1]
     return queries.new_empty((B, M, k)), queries.new_empty((B, M, k), dtype=torch.int64)
 

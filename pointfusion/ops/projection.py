@@ -12,10 +12,12 @@ from typing import NamedTuple, Optional, Sequence
 import torch
 from torch import Tensor
 
-from .. import _config, reference
-from ._common import call_op, check_pix_values, image_size_arg, register_autocast_fp32
+from .. import _config
+from ._common import Checks, call_op, check_pix_values, image_size_arg, reference_fallback, register_autocast_fp32
 
 __all__ = ["Projection", "SparseDepthMap", "project_points", "scale_intrinsics", "sparse_depth"]
+
+_CHECK = Checks("project_points")
 
 
 class Projection(NamedTuple):
@@ -69,16 +71,16 @@ def project_points(points: Tensor, intrinsics: Tensor, image_size: Sequence[int]
 
     Points with a NaN/inf coordinate are dropped (pix = -1, uv = depth = 0). Under autocast the op runs in
     float32. Deterministic on every backend; the CPU and CUDA kernels and ``pointfusion.reference`` round
-    identically, so they agree on every pixel.
+    identically, so they agree on every pixel. With the opt-in reference fallback
+    (``pointfusion.set_use_reference(True)``) it runs :func:`pointfusion.reference.project_points` instead.
 
     Example:
         >>> K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
         >>> pix, uv, depth = pointfusion.ops.project_points(torch.rand(2, 1000, 3) + 1, K, (480, 640))
     """
     H, W = image_size_arg("project_points", image_size)
-    if _config.use_reference():
-        return Projection(*reference.project_points(points, intrinsics, (H, W), lengths=lengths,
-                                                    extrinsics=extrinsics))
+    if (ref := reference_fallback("project_points")) is not None:
+        return Projection(*ref(points, intrinsics, (H, W), lengths=lengths, extrinsics=extrinsics))
     if points.device.type != "cpu" and points.dim() == 3 and _config.syncing_checks_active():
         _check_values(points, intrinsics, extrinsics, lengths)
     # the op returns its float outputs first (opcheck's autograd check sums the outputs into the first one's dtype)
@@ -109,8 +111,7 @@ def _check_values(points: Tensor, intrinsics: Tensor, extrinsics: Optional[Tenso
         host = host[2:]
         N = points.shape[1]
         if lo < 0 or hi > N:
-            raise ValueError(f"pointfusion::project_points: lengths must lie in [0, N] = [0, {N}], "
-                             f"got values in [{lo}, {hi}]")
+            _CHECK.fail(f"lengths must lie in [0, N] = [0, {N}], got values in [{lo}, {hi}]", ValueError)
     n_k = intrinsics.numel() if use_k else 0
     _check_camera_values(host[:n_k].reshape(-1, 3, 3) if use_k else None, host[n_k:] if use_e else None)
 
@@ -121,17 +122,16 @@ def _check_camera_values(K: Optional[Tensor], extrinsics: Optional[Tensor]) -> N
         finite = torch.isfinite(K).flatten(1).all(1)
         if not bool(finite.all()):
             b = int((~finite).nonzero()[0, 0])
-            raise ValueError(f"pointfusion::project_points: intrinsics must be finite, got a non-finite entry in "
-                             f"matrix {b}")
+            _CHECK.fail(f"intrinsics must be finite, got a non-finite entry in matrix {b}", ValueError)
         det = torch.linalg.det(K)
         norm2 = (K * K).sum((1, 2))
         singular = ~(det.abs() > 1e-12 * norm2 * norm2.sqrt())
         if bool(singular.any()):
             b = int(singular.nonzero()[0, 0])
-            raise ValueError(f"pointfusion::project_points: intrinsics must be invertible, got a singular matrix {b} "
-                             f"(det = {float(det[b]):g})")
+            _CHECK.fail(f"intrinsics must be invertible, got a singular matrix {b} (det = {float(det[b]):g})",
+                        ValueError)
     if extrinsics is not None and not bool(torch.isfinite(extrinsics).all()):
-        raise ValueError("pointfusion::project_points: extrinsics must be finite")
+        _CHECK.fail("extrinsics must be finite", ValueError)
 
 
 def scale_intrinsics(intrinsics: Tensor, src_size: Sequence[int], dst_size: Sequence[int], *,
@@ -155,20 +155,20 @@ def scale_intrinsics(intrinsics: Tensor, src_size: Sequence[int], dst_size: Sequ
     Returns:
         [..., 3, 3] intrinsics of the (H', W') grid, same dtype and device; differentiable.
     """
-    op = "pointfusion::scale_intrinsics"
+    check = Checks("scale_intrinsics")
     if mode not in ("area", "stride"):
-        raise ValueError(f"{op}: mode must be 'area' or 'stride', got {mode!r}")
+        check.fail(f"mode must be 'area' or 'stride', got {mode!r}", ValueError)
     if intrinsics.dim() < 2 or intrinsics.shape[-2:] != (3, 3) or not intrinsics.is_floating_point():
-        raise ValueError(f"{op}: intrinsics must be a floating-point [..., 3, 3], got {intrinsics.dtype} "
-                         f"{list(intrinsics.shape)}")
+        check.fail(f"intrinsics must be a floating-point [..., 3, 3], got {intrinsics.dtype} "
+                   f"{list(intrinsics.shape)}", ValueError)
     (H, W), (H2, W2) = image_size_arg("scale_intrinsics", src_size), image_size_arg("scale_intrinsics", dst_size)
     if min(H, W, H2, W2) <= 0:
-        raise ValueError(f"{op}: sizes must be positive, got src_size {(H, W)} and dst_size {(H2, W2)}")
+        check.fail(f"sizes must be positive, got src_size {(H, W)} and dst_size {(H2, W2)}", ValueError)
     if mode == "area":
         sx, sy = W2 / W, H2 / H
         ox, oy = 0.5 * sx - 0.5, 0.5 * sy - 0.5
     else:
-        sx, sy = 1.0 / _stride(op, W, W2), 1.0 / _stride(op, H, H2)
+        sx, sy = 1.0 / _stride(check, W, W2), 1.0 / _stride(check, H, H2)
         ox = oy = 0.0
     # K' = A @ K written out row by row: elementwise ops keep the dtype under autocast (a matmul would turn
     # float32 intrinsics into bf16 on CUDA, and the projection needs them exact)
@@ -176,11 +176,11 @@ def scale_intrinsics(intrinsics: Tensor, src_size: Sequence[int], dst_size: Sequ
     return torch.stack([sx * rows[0] + ox * rows[2], sy * rows[1] + oy * rows[2], rows[2]], -2)
 
 
-def _stride(op: str, src: int, dst: int) -> int:
+def _stride(check: Checks, src: int, dst: int) -> int:
     s = round(src / dst)
     if s < 1 or dst not in (math.ceil(src / s), src // s):
-        raise ValueError(f"{op}: mode='stride' needs each dst size to be ceil or floor of src / s for an integer "
-                         f"stride s >= 1, got src {src} and dst {dst}")
+        check.fail(f"mode='stride' needs each dst size to be ceil or floor of src / s for an integer stride s >= 1, "
+                   f"got src {src} and dst {dst}", ValueError)
     return s
 
 
@@ -200,30 +200,20 @@ def sparse_depth(pix: Tensor, depth: Tensor, image_size: Sequence[int], *, reduc
 
     Deterministic on every backend (on CUDA, "min" is an integer atomicMin on the depth's bits, which order like
     the positive floats they encode; "mean" sums each pixel's points in index order). Under autocast the op
-    runs in float32. pix outside [-1, H*W) raises on the CPU, and on CUDA when validation is on.
+    runs in float32. pix outside [-1, H*W) raises on the CPU, and on CUDA when validation is on. With the opt-in
+    reference fallback (``pointfusion.set_use_reference(True)``) it runs :func:`pointfusion.reference.sparse_depth`.
     """
     H, W = image_size_arg("sparse_depth", image_size)
-    if _config.use_reference():
-        return SparseDepthMap(*reference.sparse_depth(pix, depth, (H, W), reduce=reduce))
+    if (ref := reference_fallback("sparse_depth")) is not None:
+        return SparseDepthMap(*ref(pix, depth, (H, W), reduce=reduce))
     if _config.syncing_checks_active():
         check_pix_values("sparse_depth", pix, H * W)
     return SparseDepthMap(*call_op(torch.ops.pointfusion.sparse_depth.default, pix, depth, H, W, reduce))
 
 
 # ---- fake kernels: the same checks as csrc/projection.cpp, then the output shapes ----------------------------------
-def _checker(op: str):
-    def check(cond: bool, msg: str) -> None:
-        torch._check(cond, lambda: f"pointfusion::{op}: {msg}")
-    return check
-
-
-def _check_image_size(op: str, height, width) -> None:
-    torch._check_value(height > 0 and width > 0,
-                       lambda: f"pointfusion::{op}: image_size (H, W) must be positive, got ({height}, {width})")
-
-
 def _check_camera_matrix(m: Tensor, points: Tensor, name: str, size: int) -> None:
-    check = _checker("project_points")
+    check = _CHECK
     B = points.shape[0]
     shape_ok = (m.dim() == 2 or (m.dim() == 3 and m.shape[0] == B)) and m.shape[-1] == size and m.shape[-2] == size
     check(shape_ok, f"{name} must be [{size}, {size}] or [B, {size}, {size}] with B = {B}, got {list(m.shape)}")
@@ -234,34 +224,28 @@ def _check_camera_matrix(m: Tensor, points: Tensor, name: str, size: int) -> Non
 
 @torch.library.register_fake("pointfusion::project_points")
 def _project_points_fake(points, intrinsics, extrinsics, lengths, height, width):
-    check = _checker("project_points")
+    check = _CHECK
     check(points.dim() == 3 and points.shape[2] == 3, f"points must be [B, N, 3], got {list(points.shape)}")
     check(points.dtype in (torch.float32, torch.float64), f"points must be float32 or float64, got {points.dtype}")
     _check_camera_matrix(intrinsics, points, "intrinsics", 3)
     if extrinsics is not None:
         _check_camera_matrix(extrinsics, points, "extrinsics", 4)
-    if lengths is not None:
-        B = points.shape[0]
-        check(lengths.dtype == torch.int64, f"lengths must be int64, got {lengths.dtype}")
-        check(lengths.dim() == 1 and lengths.shape[0] == B, f"lengths must be [B] = [{B}], got {list(lengths.shape)}")
-        check(lengths.device == points.device,
-              f"lengths must be on {points.device} like the other inputs, got {lengths.device}")
-    _check_image_size("project_points", height, width)
+    check.lengths("lengths", lengths, points.shape[0], points.device)
+    check.image_size(height, width)
     B, N = points.shape[0], points.shape[1]
     return points.new_empty((B, N, 2)), points.new_empty((B, N)), points.new_empty((B, N), dtype=torch.int64)
 
 
 @torch.library.register_fake("pointfusion::sparse_depth")
 def _sparse_depth_fake(pix, depth, height, width, reduce):
-    check = _checker("sparse_depth")
+    check = Checks("sparse_depth")
     check(pix.dim() == 2, f"pix must be [B, N], got {list(pix.shape)}")
     check(pix.dtype == torch.int64, f"pix must be int64, got {pix.dtype}")
     check(depth.shape == pix.shape, f"depth must be [B, N] = {list(pix.shape)} like pix, got {list(depth.shape)}")
     check(depth.dtype in (torch.float32, torch.float64), f"depth must be float32 or float64, got {depth.dtype}")
     check(pix.device == depth.device, f"pix and depth must be on the same device, got {pix.device} and {depth.device}")
-    _check_image_size("sparse_depth", height, width)
-    torch._check_value(reduce in ("min", "mean"),
-                       lambda: f"pointfusion::sparse_depth: reduce must be 'min' or 'mean', got '{reduce}'")
+    check.image_size(height, width)
+    check.value(reduce in ("min", "mean"), f"reduce must be 'min' or 'mean', got '{reduce}'")
     B = pix.shape[0]
     return depth.new_empty((B, 1, height, width)), depth.new_empty((B, 1, height, width), dtype=torch.bool)
 

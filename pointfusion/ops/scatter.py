@@ -10,8 +10,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from .. import _config, reference
-from ._common import call_op, check_pix_values, image_size_arg
+from .. import _config
+from ._common import Checks, call_op, check_pix_values, image_size_arg, reference_fallback
 
 __all__ = ["scatter_to_image", "gather_from_image"]
 
@@ -35,14 +35,15 @@ def scatter_to_image(features: Tensor, pix: Tensor, image_size: Sequence[int], *
     The forward is deterministic on every backend: each pixel reduces its points in increasing index (on CUDA
     through a stable sort by pixel, no float atomics), so CPU and CUDA agree bit for bit. The backward reads
     each point's pixel (no atomics either). pix outside [-1, H*W) raises on the CPU, and on CUDA when validation
-    is on. The op keeps the features' dtype under autocast.
+    is on. The op keeps the features' dtype under autocast. With the opt-in reference fallback
+    (``pointfusion.set_use_reference(True)``) it runs :func:`pointfusion.reference.scatter_to_image` instead.
 
     Example:
         >>> img = pointfusion.ops.scatter_to_image(torch.rand(2, 16, 500), pix, (60, 80), reduce="mean")
     """
     H, W = image_size_arg("scatter_to_image", image_size)
-    if _config.use_reference():
-        return reference.scatter_to_image(features, pix, (H, W), reduce=reduce)
+    if (ref := reference_fallback("scatter_to_image")) is not None:
+        return ref(features, pix, (H, W), reduce=reduce)
     if _config.syncing_checks_active():
         check_pix_values("scatter_to_image", pix, H * W)
     return call_op(torch.ops.pointfusion.scatter_to_image.default, features, pix, H, W, reduce)
@@ -62,26 +63,21 @@ def gather_from_image(image: Tensor, pix: Tensor) -> Tensor:
         (deterministic) scatter when ``torch.are_deterministic_algorithms_enabled()``.
 
     pix outside [-1, H*W) raises on the CPU, and on CUDA when validation is on. Keeps the dtype under autocast.
+    With the opt-in reference fallback (``pointfusion.set_use_reference(True)``) it runs
+    :func:`pointfusion.reference.gather_from_image` instead.
 
     Example:
         >>> feats = pointfusion.ops.gather_from_image(torch.rand(2, 16, 60, 80), pix)   # [2, 16, N]
     """
-    if _config.use_reference():
-        return reference.gather_from_image(image, pix)
+    if (ref := reference_fallback("gather_from_image")) is not None:
+        return ref(image, pix)
     if _config.syncing_checks_active() and image.dim() == 4:
         check_pix_values("gather_from_image", pix, image.shape[2] * image.shape[3])
     return call_op(torch.ops.pointfusion.gather_from_image.default, image, pix)
 
 
 # ---- fake kernels: the same checks as csrc/scatter.cpp, then the output shapes -------------------------------------
-def _checker(op: str):
-    def check(cond: bool, msg: str) -> None:
-        torch._check(cond, lambda: f"pointfusion::{op}: {msg}")
-    return check
-
-
-def _check_pix(op: str, pix: Tensor, B, N, device) -> None:
-    check = _checker(op)
+def _check_pix(check: Checks, pix: Tensor, B, N, device) -> None:
     if N is None:
         check(pix.dim() == 2 and pix.shape[0] == B, f"pix must be [B, N] with B = {B}, got {list(pix.shape)}")
     else:
@@ -91,36 +87,28 @@ def _check_pix(op: str, pix: Tensor, B, N, device) -> None:
     check(pix.device == device, f"pix must be on {device} like the other inputs, got {pix.device}")
 
 
-def _check_image_size(op: str, height, width) -> None:
-    torch._check_value(height > 0 and width > 0,
-                       lambda: f"pointfusion::{op}: image_size (H, W) must be positive, got ({height}, {width})")
-
-
-def _check_reduce(op: str, reduce: str) -> None:
-    torch._check_value(reduce in _REDUCES,
-                       lambda: f"pointfusion::{op}: reduce must be 'sum', 'mean' or 'max', got '{reduce}'")
+def _check_reduce(check: Checks, reduce: str) -> None:
+    check.value(reduce in _REDUCES, f"reduce must be 'sum', 'mean' or 'max', got '{reduce}'")
 
 
 @torch.library.register_fake("pointfusion::scatter_to_image")
 def _scatter_to_image_fake(features, pix, height, width, reduce):
-    op = "scatter_to_image"
-    check = _checker(op)
+    check = Checks("scatter_to_image")
     check(features.dim() == 3, f"features must be [B, C, N], got {list(features.shape)}")
     check(features.dtype.is_floating_point, f"features must be a floating-point tensor, got {features.dtype}")
-    _check_pix(op, pix, features.shape[0], features.shape[2], features.device)
-    _check_image_size(op, height, width)
-    _check_reduce(op, reduce)
+    _check_pix(check, pix, features.shape[0], features.shape[2], features.device)
+    check.image_size(height, width)
+    _check_reduce(check, reduce)
     return features.new_empty((features.shape[0], features.shape[1], height, width))
 
 
 @torch.library.register_fake("pointfusion::_scatter_to_image_backward")
 def _scatter_to_image_backward_fake(grad_out, pix, features, out, reduce):
-    op = "_scatter_to_image_backward"
-    check = _checker(op)
+    check = Checks("_scatter_to_image_backward")
     check(grad_out.dim() == 4 and grad_out.dtype.is_floating_point,
           f"grad_out must be a floating-point [B, C, H, W], got {grad_out.dtype} {list(grad_out.shape)}")
-    _check_pix(op, pix, grad_out.shape[0], None, grad_out.device)
-    _check_reduce(op, reduce)
+    _check_pix(check, pix, grad_out.shape[0], None, grad_out.device)
+    _check_reduce(check, reduce)
     if reduce == "max":
         check(features is not None and out is not None, "reduce='max' needs features and out")
     B, C, N = grad_out.shape[0], grad_out.shape[1], pix.shape[1]
@@ -129,23 +117,21 @@ def _scatter_to_image_backward_fake(grad_out, pix, features, out, reduce):
 
 @torch.library.register_fake("pointfusion::gather_from_image")
 def _gather_from_image_fake(image, pix):
-    op = "gather_from_image"
-    check = _checker(op)
+    check = Checks("gather_from_image")
     check(image.dim() == 4, f"image must be [B, C, H, W], got {list(image.shape)}")
     check(image.dtype.is_floating_point, f"image must be a floating-point tensor, got {image.dtype}")
     check(image.shape[2] > 0 and image.shape[3] > 0, f"image must have H, W > 0, got {list(image.shape)}")
-    _check_pix(op, pix, image.shape[0], None, image.device)
+    _check_pix(check, pix, image.shape[0], None, image.device)
     return image.new_empty((image.shape[0], image.shape[1], pix.shape[1]))
 
 
 @torch.library.register_fake("pointfusion::_gather_from_image_backward")
 def _gather_from_image_backward_fake(grad_out, pix, height, width):
-    op = "_gather_from_image_backward"
-    check = _checker(op)
+    check = Checks("_gather_from_image_backward")
     check(grad_out.dim() == 3 and grad_out.dtype.is_floating_point,
           f"grad_out must be a floating-point [B, C, N], got {grad_out.dtype} {list(grad_out.shape)}")
-    _check_pix(op, pix, grad_out.shape[0], grad_out.shape[2], grad_out.device)
-    _check_image_size(op, height, width)
+    _check_pix(check, pix, grad_out.shape[0], grad_out.shape[2], grad_out.device)
+    check.image_size(height, width)
     return grad_out.new_empty((grad_out.shape[0], grad_out.shape[1], height, width))
 
 
