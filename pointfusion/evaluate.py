@@ -3,7 +3,7 @@
 For every frame, point pattern and count, the same points go to every method: the model, and each baseline of
 :data:`pointfusion.baselines.BASELINES` (nearest, linear, ipbasic; "n/a" where a baseline has no answer, e.g. with
 0 points). Points are drawn from the frame's ground-truth depth with a seed fixed per (frame, pattern, count)
-(:func:`pointfusion.training.data.draw_points`: ``uniform`` = the paper's random points, ``sfm``, ``lidar``), or
+(:func:`pointfusion.data.draw_points`: ``uniform`` = the paper's random points, ``sfm``, ``lidar``), or
 for KITTI from the frame's own LiDAR scan (pattern ``scan``: a uniform subset of the projected scan). Metrics are
 those of :mod:`pointfusion.metrics` on the GT's valid pixels, mean over frames: the NYU protocol (metres) or, for
 KITTI, the devkit's (RMSE/MAE in mm).
@@ -160,7 +160,8 @@ class _Subset(torch.utils.data.Dataset):
 
 
 def _points(pattern: str, frame: dict, n: int, seed: int) -> Tensor:
-    from .training.data import draw_points, mix_seed
+    from .data import draw_points
+    from .training.data import mix_seed
 
     gen = torch.Generator().manual_seed(seed)
     if pattern == "scan":

@@ -19,13 +19,12 @@ from typing import Dict, Iterator, List, Optional, Sequence
 import torch
 from torch import Tensor
 
+from ..data.points import PATTERNS as PATTERN_NAMES, draw_points  # noqa: F401  (re-exported: the stream's draws)
 from .config import DataConfig
 
 __all__ = ["mix_seed", "SyntheticTrainingStream", "SyntheticFrames", "StreamBatchSampler", "collate",
            "draw_points", "PATTERN_NAMES"]
 
-PATTERN_NAMES = ("uniform", "sfm", "lidar")
-_LIDAR_PRESETS = ("hdl64", "hdl32", "vlp16")
 _MASK64 = (1 << 64) - 1
 
 
@@ -44,34 +43,6 @@ def mix_seed(*values: int) -> int:
 
 def _generator(*values: int) -> torch.Generator:
     return torch.Generator().manual_seed(mix_seed(*values))
-
-
-def draw_points(pattern: str, sample: Dict[str, Tensor], n: int, generator: torch.Generator) -> Tensor:
-    """Camera-frame points of one sample in a named pattern.
-
-    Args:
-        pattern: ``"uniform"``, ``"sfm"`` or ``"lidar"`` (see :mod:`pointfusion.data.points`; the LiDAR beam
-            layout is drawn from the HDL-64/HDL-32/VLP-16 presets and thinned to at most ``n`` points).
-        sample: dict with ``rgb`` [3, H, W] float in [0, 1], ``depth`` [1, H, W] metres (0 = invalid), ``intrinsics``
-            [3, 3].
-        n: number of points wanted (>= 0; fewer when the image has fewer valid pixels or features).
-        generator: CPU generator, the only source of randomness.
-
-    Returns:
-        float32 [N, 3] camera-frame points (x right, y down, z forward), metres, on the sample's device.
-    """
-    from ..data import LIDAR_PRESETS, sample_points
-
-    depth, K = sample["depth"], sample["intrinsics"]
-    if n == 0:
-        return depth.new_zeros(0, 3)
-    if pattern == "lidar":
-        preset = _LIDAR_PRESETS[int(torch.randint(len(_LIDAR_PRESETS), (1,), generator=generator))]
-        pitch = float(torch.empty(1).uniform_(-3.0, 3.0, generator=generator))
-        return sample_points("lidar", depth, K, n, generator=generator, pitch=pitch, **LIDAR_PRESETS[preset])
-    if pattern not in PATTERN_NAMES:
-        raise ValueError(f"draw_points: pattern must be one of {PATTERN_NAMES}, got {pattern!r}")
-    return sample_points(pattern, depth, K, n, rgb=sample["rgb"], generator=generator)
 
 
 class _Scenes:
