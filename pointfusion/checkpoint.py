@@ -11,6 +11,11 @@ A checkpoint is a **directory** (what :class:`pointfusion.train.Trainer` writes,
       master.index.json + master*.pt         float32 weights, only when the model shards are stored in bf16
       training_state.pt            progress, optimizer hyper-parameters, scheduler, RNG states (small)
 
+The training state's containers are built here too: :func:`rng_state` / :func:`set_rng_state` (torch CPU and CUDA,
+numpy, python generators as tensors, numbers and lists) and :func:`flatten_optimizer_state` /
+:func:`unflatten_optimizer_state` (an optimizer ``state_dict`` as the flat ``{"<param id>.<name>": tensor}`` dict
+stored in ``optimizer*.pt`` plus the non-tensor entries and param groups kept in ``training_state.pt``).
+
 Every ``.pt`` file holds only tensors, numbers, strings, lists, tuples and dicts, so it loads with
 ``torch.load(path, weights_only=True)``; weights are saved from the unwrapped module (no ``module.`` prefix).
 Every file is written to a temporary name and moved into place with ``os.replace``; the whole directory is
@@ -26,16 +31,18 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import random
 import shutil
 from pathlib import Path
 from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
+import numpy as np
 import torch
 from torch import Tensor
 
 __all__ = ["FORMAT", "atomic_save", "atomic_write_text", "sha256_file", "save_tensors", "load_tensors", "read_index",
            "strip_prefixes", "write_checkpoint_dir", "resolve_checkpoint", "read_latest", "dtype_from_name",
-           "CheckpointError"]
+           "rng_state", "set_rng_state", "flatten_optimizer_state", "unflatten_optimizer_state", "CheckpointError"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -335,3 +342,54 @@ def dtype_from_name(name: str, what: str) -> torch.dtype:
     if name not in _DTYPES:
         raise ValueError(f"{what}: must be one of {sorted(_DTYPES)}, got {name!r}")
     return _DTYPES[name]
+
+
+# ---- training state (weights_only-safe containers) ------------------------------------------------------------------
+def rng_state() -> dict:
+    """The torch (CPU and every CUDA device), numpy and python RNG states as tensors, numbers, strings and lists
+    (so ``training_state.pt`` loads with ``weights_only=True``); :func:`set_rng_state` restores them."""
+    np_state = np.random.get_state()
+    py_state = random.getstate()
+    return {"torch": torch.get_rng_state(),
+            "cuda": list(torch.cuda.get_rng_state_all()) if torch.cuda.is_available() else [],
+            "numpy": {"kind": np_state[0], "keys": torch.from_numpy(np_state[1].astype(np.int64)),
+                      "pos": int(np_state[2]), "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
+            "python": {"version": py_state[0], "state": list(py_state[1]), "gauss_next": py_state[2]}}
+
+
+def set_rng_state(state: dict) -> None:
+    """Restores the generators saved by :func:`rng_state`. The CUDA states are restored only when this process
+    sees as many CUDA devices as the saving one did (otherwise the CUDA generators are left as they are)."""
+    torch.set_rng_state(state["torch"])
+    if state["cuda"] and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
+
+
+def flatten_optimizer_state(state_dict: Mapping[str, Any]) -> Tuple[Dict[str, Tensor], dict]:
+    """Splits an optimizer ``state_dict()`` for storage.
+
+    Returns:
+        ``(tensors, rest)``: ``tensors`` the flat ``{"<param id>.<name>": tensor}`` dict of the per-parameter state
+        (Adam's moments and steps; written with :func:`save_tensors`), ``rest`` = ``{"param_groups": ...,
+        "extra": {"<param id>.<name>": non-tensor value}}`` (small; kept in ``training_state.pt``).
+    """
+    flat: Dict[str, Tensor] = {}
+    extra: Dict[str, Any] = {}
+    for pid, st in state_dict["state"].items():
+        for k, v in st.items():
+            (flat if isinstance(v, Tensor) else extra)[f"{pid}.{k}"] = v
+    return flat, {"param_groups": state_dict["param_groups"], "extra": extra}
+
+
+def unflatten_optimizer_state(tensors: Mapping[str, Tensor], rest: Mapping[str, Any]) -> dict:
+    """The optimizer ``state_dict`` that :func:`flatten_optimizer_state` split into ``(tensors, rest)``."""
+    state: Dict[int, dict] = {}
+    for key, v in list(tensors.items()) + list(rest["extra"].items()):
+        pid, name = key.split(".", 1)
+        state.setdefault(int(pid), {})[name] = v
+    return {"state": state, "param_groups": rest["param_groups"]}

@@ -17,8 +17,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from train_standins import StandInDepthModel, StandInStream  # noqa: E402
 
 from pointfusion import checkpoint as ckpt  # noqa: E402
-from pointfusion.training import (PaperLRDecay, TrainConfig, Trainer, apply_overrides, config_from_dict,  # noqa: E402
-                                  config_to_dict, load_config, paper_lr)
+from pointfusion.training import (ModelConfig, PaperLRDecay, TrainConfig, Trainer, apply_overrides,  # noqa: E402
+                                  config_from_dict, config_to_dict, load_config, paper_lr)
 
 
 def make_cfg(out, *extra):
@@ -95,13 +95,65 @@ def test_config_files_and_overrides(tmp_path):
                                      '[data]\nimage_size = [64, 80]\n')
     a, b = load_config(tmp_path / "c.json"), load_config(tmp_path / "c.toml")
     assert a == b
-    assert a.batch_size == 4 and a.optim.lr == 3e-4 and a.data.image_size == (64, 80) and a.model == {"width": 0.25}
+    assert a.batch_size == 4 and a.optim.lr == 3e-4 and a.data.image_size == (64, 80)
+    assert a.model == ModelConfig(width=0.25)
     assert a.optim.betas == (0.9, 0.999) and a.epoch_samples == 60000  # defaults kept
     c = apply_overrides(a, ["optim.lr=1e-3", "data.image_size=32,48", "data.patterns.sfm=0", "amp=off",
                             "checkpoint.shard_mib=14", "validate=false"])
     assert c.optim.lr == 1e-3 and c.data.image_size == (32, 48) and c.data.patterns["sfm"] == 0
     assert c.amp == "off" and c.checkpoint.shard_mib == 14.0 and c.validate is False
     assert config_from_dict(config_to_dict(c)) == c  # the JSON round trip saved beside checkpoints
+
+
+def test_model_section_is_typed_and_keeps_every_key():
+    import dataclasses
+
+    from pointfusion.models import PointFusionConfig
+
+    # one ModelConfig field per architecture field (extra is unused), plus the preset
+    names = {f.name for f in dataclasses.fields(PointFusionConfig)} - {"extra"}
+    assert {f.name for f in dataclasses.fields(ModelConfig)} == names | {"preset"}
+    # the keys configs/*.toml and scripts/gpu_*.sh set
+    c = apply_overrides(TrainConfig(), ["model.preset=paper", "model.guidance=false", "model.point_depth_feature=false",
+                                        "model.fill_sectors=8", "model.width=0.25", "model.channels=8,8,8,8,8"])
+    assert c.model == ModelConfig(preset="paper", guidance=False, point_depth_feature=False, fill_sectors=8,
+                                  width=0.25, channels=(8,) * 5)
+    assert config_to_dict(c)["model"] == {"preset": "paper", "channels": [8] * 5, "width": 0.25, "guidance": False,
+                                          "point_depth_feature": False, "fill_sectors": 8}  # only the given keys
+    assert config_from_dict(config_to_dict(c)) == c
+    arch = c.model.architecture()
+    assert (arch.prior, arch.max_points_3d, arch.fill_sectors, arch.width) == ("none", 0, 8, 0.25)
+    assert ModelConfig().architecture() == PointFusionConfig() == ModelConfig(preset="default").architecture()
+    assert ModelConfig(width=0.5).architecture() == PointFusionConfig(width=0.5)  # no prior given: the fill model
+    with pytest.raises(ValueError, match="unknown key 'model.widht'"):
+        apply_overrides(TrainConfig(), ["model.widht=1"])
+    with pytest.raises(ValueError, match="model.preset must be 'paper' or 'default'"):
+        ModelConfig(preset="big").architecture()
+    # the config.json of the shipped weights
+    for d in sorted((Path(__file__).parents[1] / "pointfusion" / "weights").glob("*/config.json")):
+        saved = json.loads(d.read_text())
+        assert config_to_dict(config_from_dict(saved))["model"] == saved["model"]
+
+
+def test_optimizer_and_rng_state_round_trip():
+    import random
+
+    import numpy as np
+
+    p = torch.nn.Parameter(torch.randn(3))
+    opt = torch.optim.Adam([p], lr=0.1)
+    p.grad = torch.ones(3)
+    opt.step()
+    flat, rest = ckpt.flatten_optimizer_state(opt.state_dict())
+    assert all(isinstance(v, torch.Tensor) for v in flat.values()) and "0.exp_avg" in flat
+    back = ckpt.unflatten_optimizer_state(flat, rest)
+    assert back["param_groups"] == opt.state_dict()["param_groups"]
+    assert all(torch.equal(v, opt.state_dict()["state"][0][k]) for k, v in back["state"][0].items())
+    state = ckpt.rng_state()
+    draws = (torch.rand(2), np.random.rand(2), random.random())
+    ckpt.set_rng_state(state)
+    again = (torch.rand(2), np.random.rand(2), random.random())
+    assert torch.equal(draws[0], again[0]) and (draws[1] == again[1]).all() and draws[2] == again[2]
 
 
 @pytest.mark.parametrize("override, match", [
@@ -290,7 +342,7 @@ def test_real_run_validates_and_checkpoints(tiny_checkpoint):
     assert [int(r["points"]) for r in rows] == [0, 16]  # one epoch, validated at both counts
     assert all(float(r["rmse"]) > 0 and int(r["n_images"]) == 2 for r in rows)
     cfg = config_from_dict(json.loads((tiny_checkpoint / "config.json").read_text()))
-    assert cfg.model == {"width": 0.125} and cfg.data.image_size == (32, 40)
+    assert cfg.model.to_dict() == {"width": 0.125} and cfg.data.image_size == (32, 40)
     index = json.loads((tiny_checkpoint / "model.index.json").read_text())
     assert index["metadata"]["model_config"]["width"] == 0.125
 

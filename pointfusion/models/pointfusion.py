@@ -33,9 +33,9 @@ intrinsics use ``scale_intrinsics(..., mode="stride")`` and upsampling maps coar
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
-from dataclasses import dataclass, field
 from typing import Optional
 
 import torch
@@ -44,77 +44,9 @@ from torch import Tensor, nn
 
 from .. import ops
 from ..nn import FKAConv
+from .config import PointFusionConfig
 
-
-@dataclass
-class PointFusionConfig:
-    """Architecture settings.
-
-    Attributes:
-        channels: 2D feature channels per scale, finest first (one entry per Fusion-Net).
-        point_channels: hidden channels of the 3D branch per scale (FKAConv C -> P -> C).
-        width: multiplier on every channel count (0.25 gives a small CPU model).
-        num_fusion_nets: 2-6 (the paper's ablation); channel lists are cut or extended.
-        use_3d_branch / use_confidence: ablation switches.
-        neighbors: K of the FKAConv neighbourhoods; kernel_size: S of FKAConv.
-        max_log_depth: clamp of the predicted log(depth / unit) for numerical safety.
-        prior: ``"fill"``: every scale predicts log(depth) as log(fill) + a residual whose last layers start at
-            zero (an untrained model *is* the dense fill of :func:`pointfusion.ops.densify_uv`); ``"none"``: the
-            paper's network, which predicts log(depth / unit) directly.
-        guidance: feed [log fill, log sparse depth, mask, log(1 + distance to the nearest point)] of each scale
-            to every Fusion-Net, not only to the stem (only with ``prior="fill"``).
-        point_depth_feature: give the 3D branch each point's own log(depth / unit) as an extra input channel.
-        fill_sectors: ``sectors`` of the dense fill (1, 4 or 8).
-        max_points_3d: the 3D branch (kNN + FKAConv) runs on at most this many points per sample, an evenly
-            spread subset of the valid ones (the fill and the sparse maps always use every point), so that a full
-            LiDAR scan or an AR depth map costs what a few thousand points cost. 0: no limit.
-    """
-
-    channels: tuple = (32, 64, 128, 160, 192)
-    point_channels: tuple = (16, 32, 44, 60, 88)
-    stem_channels: int = 32
-    width: float = 1.0
-    num_fusion_nets: int = 5
-    use_3d_branch: bool = True
-    use_confidence: bool = True
-    neighbors: int = 16
-    kernel_size: int = 16
-    max_log_depth: float = 8.0
-    prior: str = "fill"
-    guidance: bool = True
-    point_depth_feature: bool = True
-    fill_sectors: int = 4
-    max_points_3d: int = 4096
-    extra: dict = field(default_factory=dict)
-
-    # Fields added with the fill model, and the values that give the paper's network: a saved config without
-    # ``prior`` was written before they existed.
-    PAPER = {"prior": "none", "guidance": False, "point_depth_feature": False, "max_points_3d": 0}
-
-    @classmethod
-    def paper(cls, **overrides) -> "PointFusionConfig":
-        """The paper's architecture (Huynh et al. 2021): direct log-depth prediction, sparse depth into the
-        stem only."""
-        return cls(**{**cls.PAPER, **overrides})
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PointFusionConfig":
-        """A config from saved fields (lists become tuples); a dict from before the fill model gets the paper's
-        architecture. Unknown keys raise ValueError."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"PointFusionConfig: unknown field(s) {unknown}; valid: {sorted(names)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        if "prior" not in kw:
-            kw = {**cls.PAPER, **kw}
-        return cls(**kw)
-
-    def scaled(self, values) -> list[int]:
-        vals = list(values)
-        while len(vals) < self.num_fusion_nets:  # extend geometrically for a 6th scale
-            vals.append(vals[-1] + (vals[-1] - vals[-2]))
-        return [max(4, int(round(v * self.width))) for v in vals[: self.num_fusion_nets]]
+__all__ = ["PointFusion", "PointFusionConfig", "FusionNet", "PointBranch", "GUIDANCE_CHANNELS"]
 
 
 def conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
@@ -157,10 +89,9 @@ class PointBranch(nn.Module):
 class FusionNet(nn.Module):
     """One Fusion-Net: encoder (2D + 3D branches), confidence predictor, decoder, refinement."""
 
-    def __init__(self, cin: int, channels: int, point_channels: int, cfg: PointFusionConfig, first: bool):
+    def __init__(self, cin: int, channels: int, point_channels: int, cfg: PointFusionConfig):
         super().__init__()
         c = channels
-        self.first = first
         self.inp = conv_bn_relu(cin, c)
         self.branch_full = conv_bn_relu(c, c)
         self.branch_half = nn.Sequential(conv_bn_relu(c, c, stride=2), conv_bn_relu(c, c))
@@ -228,11 +159,12 @@ class PointFusion(nn.Module):
 
     def __init__(self, config: Optional[PointFusionConfig] = None, **overrides):
         super().__init__()
-        cfg = dataclasses.replace(config) if config is not None else PointFusionConfig()  # never the caller's
-        for k, v in overrides.items():
-            if not hasattr(cfg, k):
+        names = {f.name for f in dataclasses.fields(PointFusionConfig)}
+        for k in overrides:
+            if k not in names:
                 raise ValueError(f"PointFusion: unknown config option {k!r}")
-            setattr(cfg, k, v)
+        # a copy (deep: the caller's config and its containers are never changed, nor shared with self.config)
+        cfg = dataclasses.replace(copy.deepcopy(config) if config is not None else PointFusionConfig(), **overrides)
         if not 2 <= cfg.num_fusion_nets <= 6:
             raise ValueError(f"PointFusion: num_fusion_nets must be in [2, 6], got {cfg.num_fusion_nets}")
         if cfg.prior not in ("fill", "none"):
@@ -254,9 +186,9 @@ class PointFusion(nn.Module):
         self.nets = nn.ModuleList()
         guide = GUIDANCE_CHANNELS if self.uses_fill and cfg.guidance else 0
         for s in range(cfg.num_fusion_nets):
-            first = s == cfg.num_fusion_nets - 1
-            extra = (0 if first else chans[s + 1] + 1) + guide
-            self.nets.append(FusionNet(chans[s] + extra, chans[s], pchans[s], cfg, first))
+            coarsest = s == cfg.num_fusion_nets - 1  # no previous Fusion-Net feeds it
+            extra = (0 if coarsest else chans[s + 1] + 1) + guide
+            self.nets.append(FusionNet(chans[s] + extra, chans[s], pchans[s], cfg))
         self.feat_proj = nn.ModuleList(nn.Conv2d(chans[s + 1], chans[s], 1) for s in range(cfg.num_fusion_nets - 1))
 
     @classmethod

@@ -7,8 +7,12 @@ is always saved as JSON (``config.json`` beside every checkpoint), which any of 
 
 Overrides are ``dotted.key=value`` strings (``pointfusion train --set optim.lr=3e-4 --set data.image_size=96,128``):
 the value is parsed as JSON when it parses (numbers, ``true``/``false``, ``[96, 128]``, ``{"uniform": 1}``),
-otherwise taken as a string; comma-separated values fill tuple fields. Keys into dict fields may go one level
-deeper (``model.width=0.25``, ``data.patterns.sfm=0``). An unknown key is an error that lists the valid ones.
+otherwise taken as a string; comma-separated values fill tuple fields. Sections are reached with dots
+(``model.width=0.25``), and keys into dict fields may go one level deeper (``data.patterns.sfm=0``). An unknown
+key is an error that lists the valid ones.
+
+Words: *validation* is the evaluation on the validation frames (the ``validate`` key turns it on,
+:meth:`pointfusion.training.Trainer.validate` runs it); settings are *checked* (:meth:`TrainConfig.check`).
 """
 from __future__ import annotations
 
@@ -18,7 +22,9 @@ import sys
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, Optional, Sequence, Tuple
+from typing import Any, Dict, Sequence, Tuple
+
+from ..models.config import ModelConfig
 
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "CheckpointConfig", "load_config",
            "config_from_dict", "config_to_dict", "apply_overrides", "RUN_LENGTH_KEYS"]
@@ -154,7 +160,8 @@ class TrainConfig:
             ``tensorboard/``.
         seed: seeds the model initialisation and every data draw (sample ``i`` of the stream is a function of
             ``seed`` and ``i`` only).
-        model: :class:`pointfusion.models.PointFusionConfig` fields, e.g. ``{"width": 0.25}`` (the small CPU model).
+        model: the network (:class:`pointfusion.models.ModelConfig`: ``preset`` and
+            :class:`pointfusion.models.PointFusionConfig` fields), e.g. ``{width = 0.25}`` (the small CPU model).
         batch_size: samples per step **per process**; the global batch is ``batch_size x world_size``.
         epochs: epochs to train (the paper: 150).
         epoch_samples: samples per epoch (the paper: 60,000, NYU's training set size).
@@ -166,14 +173,14 @@ class TrainConfig:
         log_every: write a row of ``train_log.csv`` (and TensorBoard) every this many steps.
         progress: tqdm progress bar when tqdm is installed.
         tensorboard: TensorBoard scalars when ``torch.utils.tensorboard`` works (needs the tensorboard package).
-        validate: validate at the end of every epoch.
+        validate: run the validation (metrics on the validation frames) at the end of every epoch.
         find_unused_parameters: DDP's option (not needed for Point-Fusion: a batch always has at least one point
             slot, so every parameter takes part in every step).
     """
 
     output_dir: str = "runs/pointfusion"
     seed: int = 0
-    model: Dict[str, Any] = field(default_factory=dict)
+    model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     loss: LossConfig = field(default_factory=LossConfig)
@@ -191,7 +198,7 @@ class TrainConfig:
     validate: bool = True
     find_unused_parameters: bool = False
 
-    def validate_values(self) -> None:
+    def check(self) -> None:
         """Raises ValueError naming the first setting out of range."""
         _check_config(self)
 
@@ -206,9 +213,11 @@ logging, validation, checkpoint format)."""
 
 
 # ---- dict <-> dataclass ----------------------------------------------------------------------------------------
-def config_to_dict(cfg) -> dict:
-    """The config as plain JSON types (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+def config_to_dict(cfg: TrainConfig) -> dict:
+    """The config as plain JSON types (tuples become lists; the ``model`` section holds the given fields only)."""
+    d = dataclasses.asdict(cfg)
+    d["model"] = cfg.model.to_dict()
+    return json.loads(json.dumps(d))
 
 
 def _hints(cls) -> dict:

@@ -19,10 +19,11 @@ from typing import Dict, Iterator, List, Optional, Sequence
 import torch
 from torch import Tensor
 
+from ..data.collate import pad_points
 from ..data.points import PATTERNS as PATTERN_NAMES, draw_points  # noqa: F401  (re-exported: the stream's draws)
 from .config import DataConfig
 
-__all__ = ["mix_seed", "SyntheticTrainingStream", "SyntheticFrames", "StreamBatchSampler", "collate",
+__all__ = ["mix_seed", "SyntheticTrainingStream", "SyntheticFrames", "StreamBatchSampler", "collate_training_batch",
            "draw_points", "PATTERN_NAMES"]
 
 _MASK64 = (1 << 64) - 1
@@ -213,8 +214,9 @@ class StreamBatchSampler(torch.utils.data.Sampler):
             p += G
 
 
-def collate(items: Sequence[Dict[str, Tensor]]) -> Dict[str, Tensor]:
-    """Stacks samples of one image size and pads their points.
+def collate_training_batch(items: Sequence[Dict[str, Tensor]]) -> Dict[str, Tensor]:
+    """Stacks training or validation samples of one image size and pads their points (the trainer's
+    ``collate_fn``; :func:`pointfusion.data.collate` is the general one, for any keys).
 
     Returns:
         dict with ``rgb`` [B, 3, H, W], ``depth`` [B, 1, H, W], ``intrinsics`` [B, 3, 3], ``points`` [B, N, 3]
@@ -222,11 +224,7 @@ def collate(items: Sequence[Dict[str, Tensor]]) -> Dict[str, Tensor]:
         branch takes part in every step (DDP needs the same parameters used on every rank), even when no
         sample of the batch has a point.
     """
-    n = [int(it["points"].shape[0]) for it in items]
-    N = max(max(n), 1)
-    pts = items[0]["points"].new_zeros(len(items), N, 3)
-    for i, it in enumerate(items):
-        pts[i, : n[i]] = it["points"]
+    n = max(max(int(it["points"].shape[0]) for it in items), 1)
+    pts, lengths = pad_points([it["points"] for it in items], n)
     return {"rgb": torch.stack([it["rgb"] for it in items]), "depth": torch.stack([it["depth"] for it in items]),
-            "intrinsics": torch.stack([it["intrinsics"] for it in items]), "points": pts,
-            "lengths": torch.tensor(n, dtype=torch.int64, device=pts.device)}
+            "intrinsics": torch.stack([it["intrinsics"] for it in items]), "points": pts, "lengths": lengths}

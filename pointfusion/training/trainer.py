@@ -7,11 +7,12 @@ validated and a checkpoint is written; also every ``checkpoint.every_steps`` ste
 ``max_steps``, ``max_minutes``, SIGTERM/SIGINT).
 
 **Exact resume.** A checkpoint holds the float32 weights, Adam's state, the scheduler, the RNG states (torch CPU
-and CUDA, numpy, python) and the stream position (the next sample index). Data depends only on the sample index,
-so an interrupted run resumed from its checkpoint ends with bitwise the same weights as an uninterrupted one (on
-the same device type, world size and thread count; tested on the CPU). On CUDA, kernels with floating-point atomics
-(some backward passes) make even two uninterrupted runs differ in the last bits; the resumed run still continues
-from exactly the saved state and data position.
+and CUDA, numpy, python) and the stream position (the next sample index); :mod:`pointfusion.checkpoint` lays
+them out (:func:`~pointfusion.checkpoint.rng_state`, :func:`~pointfusion.checkpoint.flatten_optimizer_state`). Data
+depends only on the sample index, so an interrupted run resumed from its checkpoint ends with bitwise the same
+weights as an uninterrupted one (on the same device type, world size and thread count; tested on the CPU). On CUDA,
+kernels with floating-point atomics (some backward passes) make even two uninterrupted runs differ in the last
+bits; the resumed run still continues from exactly the saved state and data position.
 
 **Distributed.** Under ``torchrun`` (``RANK``, ``LOCAL_RANK``, ``WORLD_SIZE`` in the environment; never a
 ``--local-rank`` argument) each process joins the process group (NCCL on CUDA, gloo on the CPU), takes
@@ -24,203 +25,32 @@ trains on the pure-PyTorch references where a kernel is missing or slow.
 """
 from __future__ import annotations
 
-import csv
-import dataclasses
 import json
 import math
 import os
-import random
 import signal
-import sys
 import threading
 import time
 import warnings
 from pathlib import Path
 from typing import Any, Dict, List, Optional
 
-import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import checkpoint as ckpt
+from ..models import build_model, model_config_dict
 from .config import RUN_LENGTH_KEYS, TrainConfig, config_diff, config_from_dict, config_to_dict
-from .data import StreamBatchSampler, SyntheticFrames, SyntheticTrainingStream, collate, draw_points, mix_seed
+from .data import (StreamBatchSampler, SyntheticFrames, SyntheticTrainingStream, collate_training_batch, draw_points,
+                   mix_seed)
+from .distributed import DistInfo, pick_device
+from .logs import RunLogs
+from .schedules import CosineLR, PaperLRDecay, paper_lr
 
+# The schedules, build_model and DistInfo are re-exported: they were defined here before.
 __all__ = ["Trainer", "PaperLRDecay", "CosineLR", "paper_lr", "build_model", "DistInfo"]
-
-
-# ---- learning-rate schedule --------------------------------------------------------------------------------------
-class PaperLRDecay:
-    """LR factor of epoch e: 1 before ``start``, then ``decay ** ((e - start) // every + 1)``.
-
-    With the paper's (0.94, 5, 10): epochs 0-9 x1, 10-14 x0.94, 15-19 x0.94^2, ... A callable object (not a
-    lambda) so that ``LambdaLR.state_dict()`` stores its settings.
-    """
-
-    def __init__(self, decay: float = 0.94, every: int = 5, start: int = 10):
-        self.decay, self.every, self.start = float(decay), int(every), int(start)
-
-    def __call__(self, epoch: int) -> float:
-        if epoch < self.start:
-            return 1.0
-        return self.decay ** ((epoch - self.start) // self.every + 1)
-
-
-class CosineLR:
-    """LR factor after ``samples`` training samples: linear warm-up, then cosine down to ``min_ratio``.
-
-    ``factor = (t + 1) / warmup`` for ``t = samples - start < warmup``, then ``min_ratio + (1 - min_ratio) (1 +
-    cos(pi p)) / 2`` with ``p = (t - warmup) / (horizon - warmup)`` clamped to [0, 1]; before ``start`` the
-    factor is 1 (a run resumed with a new ``start`` restarts the cycle there).
-    """
-
-    def __init__(self, warmup: int, horizon: int, min_ratio: float, start: int = 0):
-        self.warmup, self.horizon, self.min_ratio, self.start = int(warmup), int(horizon), float(min_ratio), int(start)
-
-    def __call__(self, samples: int) -> float:
-        t = samples - self.start
-        if t < 0:
-            return 1.0
-        if t < self.warmup:
-            return (t + 1) / self.warmup
-        p = min(1.0, max(0.0, (t - self.warmup) / max(1, self.horizon - self.warmup)))
-        return self.min_ratio + (1 - self.min_ratio) * 0.5 * (1 + math.cos(math.pi * p))
-
-
-def paper_lr(epoch: int, base: float = 1.2e-4, decay: float = 0.94, every: int = 5, start: int = 10) -> float:
-    """The learning rate of (0-based) ``epoch`` under :class:`PaperLRDecay`."""
-    return base * PaperLRDecay(decay, every, start)(epoch)
-
-
-# ---- model ---------------------------------------------------------------------------------------------------------
-def build_model(model_cfg: Dict[str, Any]) -> nn.Module:
-    """A :class:`pointfusion.models.PointFusion` from a dict of :class:`PointFusionConfig` fields (a saved dict
-    without ``prior``, from before the fill model, builds the paper's network; ``{"preset": "paper"}`` asks for it
-    explicitly, other keys overriding)."""
-    from ..models import PointFusion, PointFusionConfig
-
-    d = dict(model_cfg)
-    preset = d.pop("preset", None)
-    if preset not in (None, "paper", "default"):
-        raise ValueError(f"model.preset must be 'paper' or 'default', got {preset!r}")
-    if preset == "paper":
-        d = {**PointFusionConfig.PAPER, **d}
-    elif "prior" not in d:
-        d["prior"] = PointFusionConfig.prior  # a new run without a preset: the default (fill) model
-    return PointFusion(PointFusionConfig.from_dict(d))
-
-
-def model_config_dict(model: nn.Module, fallback: Dict[str, Any]) -> Dict[str, Any]:
-    """The model's config as JSON types (``model.config`` when it is a dataclass, else ``fallback``)."""
-    cfg = getattr(model, "config", None)
-    d = dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(fallback)
-    return json.loads(json.dumps(d))
-
-
-# ---- distributed -----------------------------------------------------------------------------------------------------
-@dataclasses.dataclass
-class DistInfo:
-    """This process's place in a torchrun job (rank 0 of 1 without torchrun)."""
-
-    rank: int = 0
-    local_rank: int = 0
-    world_size: int = 1
-
-    @classmethod
-    def from_env(cls) -> "DistInfo":
-        try:
-            return cls(int(os.environ.get("RANK", 0)), int(os.environ.get("LOCAL_RANK", 0)),
-                       int(os.environ.get("WORLD_SIZE", 1)))
-        except ValueError as e:
-            raise ValueError(f"pointfusion train: RANK/LOCAL_RANK/WORLD_SIZE must be integers ({e})") from e
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-    @property
-    def distributed(self) -> bool:
-        return self.world_size > 1
-
-
-def _pick_device(name: str, info: DistInfo) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda"):
-        if not torch.cuda.is_available():
-            raise ValueError(f"pointfusion train: device={name!r} but CUDA is not available "
-                               f"(torch {torch.__version__}, CUDA build {torch.version.cuda})")
-        if info.distributed or name == "cuda":
-            return torch.device("cuda", info.local_rank if info.distributed else torch.cuda.current_device())
-        return torch.device(name)
-    return torch.device("cpu")
-
-
-# ---- RNG state (weights_only-safe containers) ------------------------------------------------------------------------
-def _rng_state() -> dict:
-    np_state = np.random.get_state()
-    py_state = random.getstate()
-    return {"torch": torch.get_rng_state(),
-            "cuda": list(torch.cuda.get_rng_state_all()) if torch.cuda.is_available() else [],
-            "numpy": {"kind": np_state[0], "keys": torch.from_numpy(np_state[1].astype(np.int64)),
-                      "pos": int(np_state[2]), "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
-            "python": {"version": py_state[0], "state": list(py_state[1]), "gauss_next": py_state[2]}}
-
-
-def _set_rng_state(s: dict) -> None:
-    torch.set_rng_state(s["torch"])
-    if s["cuda"] and torch.cuda.is_available() and len(s["cuda"]) == torch.cuda.device_count():
-        torch.cuda.set_rng_state_all(s["cuda"])
-    n = s["numpy"]
-    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
-                         n["cached_gaussian"]))
-    p = s["python"]
-    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
-
-
-# ---- logs ------------------------------------------------------------------------------------------------------------
-class _CsvLog:
-    """Append-only CSV with a header; on resume, rows after the resumed step are dropped (they were logged by the
-    interrupted run after its last checkpoint and are about to be redone)."""
-
-    def __init__(self, path: Path, fields: List[str], resume_step: Optional[int]):
-        self.path, self.fields = path, fields
-        rows = []
-        if resume_step is not None and path.is_file():
-            with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= resume_step]
-        with open(path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=fields)
-            w.writeheader()
-            w.writerows({k: r.get(k, "") for k in fields} for r in rows)
-
-    def write(self, row: dict) -> None:
-        with open(self.path, "a", newline="") as f:
-            csv.DictWriter(f, fieldnames=self.fields).writerow({k: row.get(k, "") for k in self.fields})
-
-
-def _tensorboard(path: Path, wanted: bool):
-    if not wanted:
-        return None
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        print("pointfusion train: TensorBoard logging off (pip install tensorboard to turn it on); "
-              "CSV logs are written either way", file=sys.stderr)
-        return None
-    return SummaryWriter(str(path))
-
-
-def _progress_bar(total: int, initial: int, wanted: bool):
-    if not wanted:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, file=sys.stderr)
 
 
 # ---- trainer ---------------------------------------------------------------------------------------------------------
@@ -246,11 +76,11 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, *, model: Optional[nn.Module] = None, train_data=None, val_data=None,
                  resume=None):
-        config.validate_values()
+        config.check()
         self.cfg = config
         self.info = DistInfo.from_env()
         self._own_group = False
-        self.device = _pick_device(config.device, self.info)
+        self.device = pick_device(config.device, self.info)
         if self.info.distributed and not dist.is_initialized():
             if self.device.type == "cuda":
                 torch.cuda.set_device(self.device)
@@ -260,7 +90,7 @@ class Trainer:
         self.global_batch = config.batch_size * self.info.world_size
         torch.manual_seed(config.seed)  # the same initial weights on every rank (DDP broadcasts rank 0's anyway)
         model = model if model is not None else build_model(config.model)
-        self.model_config = model_config_dict(model, config.model)
+        self.model_config = model_config_dict(model, config.model.to_dict())
         if self.info.distributed and self.device.type == "cuda":
             model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
         self.model = model.to(self.device)
@@ -331,13 +161,15 @@ class Trainer:
         sampler = StreamBatchSampler(self.samples_seen, self.cfg.batch_size, self.info.rank, self.info.world_size)
         workers = self.cfg.data.num_workers if self.cfg.data.render_device == "cpu" else 0
         if workers == 0:
+            batched = hasattr(self.train_data, "__getitems__")
             for indices in sampler:
-                yield collate(self.train_data.__getitems__(indices) if hasattr(self.train_data, "__getitems__")
-                              else [self.train_data[i] for i in indices])
+                yield collate_training_batch(self.train_data.__getitems__(indices) if batched
+                                             else [self.train_data[i] for i in indices])
         else:
             loader = torch.utils.data.DataLoader(self.train_data, batch_sampler=sampler, num_workers=workers,
-                                                 collate_fn=collate, pin_memory=self.device.type == "cuda",
-                                                 persistent_workers=False, prefetch_factor=2)
+                                                 collate_fn=collate_training_batch,
+                                                 pin_memory=self.device.type == "cuda", persistent_workers=False,
+                                                 prefetch_factor=2)
             yield from loader
 
     def _to_device(self, batch: Dict[str, Tensor]) -> Dict[str, Tensor]:
@@ -410,7 +242,7 @@ class Trainer:
                 for i, fr in enumerate(frames[start:start + self.cfg.batch_size], start):
                     gen = torch.Generator().manual_seed(mix_seed(0xFA1, i, count))
                     items.append(dict(fr, points=draw_points(self.cfg.data.val_pattern, fr, count, gen).float()))
-                b = self._to_device(collate(items))
+                b = self._to_device(collate_training_batch(items))
                 with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
                     out = self.model(b["rgb"], b["points"], b["intrinsics"], lengths=b["lengths"])
                 acc.update(out["depth"].float(), b["depth"])
@@ -465,21 +297,14 @@ class Trainer:
                                                  dtype=None if wdtype == torch.float32 else wdtype, metadata=meta),
         }
         if c.training_state:
-            opt = self.optimizer.state_dict()
-            flat, extra = {}, {}
-            for pid, st in opt["state"].items():
-                for k, v in st.items():
-                    if isinstance(v, Tensor):
-                        flat[f"{pid}.{k}"] = v
-                    else:
-                        extra[f"{pid}.{k}"] = v
+            flat, opt_rest = ckpt.flatten_optimizer_state(self.optimizer.state_dict())
             parts["optimizer"] = lambda d: ckpt.save_tensors(d, "optimizer", flat, max_shard_bytes=max_bytes)
             if wdtype != torch.float32:
                 parts["master"] = lambda d: ckpt.save_tensors(d, "master", state, max_shard_bytes=max_bytes)
             parts["training_state.pt"] = {
                 "format": ckpt.FORMAT, "progress": self._progress(),
-                "optimizer": {"param_groups": opt["param_groups"], "extra": extra},
-                "scheduler": self.scheduler.state_dict(), "rng": _rng_state(), "config": config_to_dict(self.cfg)}
+                "optimizer": opt_rest, "scheduler": self.scheduler.state_dict(), "rng": ckpt.rng_state(),
+                "config": config_to_dict(self.cfg)}
         return ckpt.write_checkpoint_dir(self.out / "checkpoints", f"step_{self.step:08d}", parts,
                                          keep_last=c.keep_last)
 
@@ -510,13 +335,9 @@ class Trainer:
             weights, _ = ckpt.load_tensors(d, stem)
             self.model.load_state_dict(weights)
             flat, _ = ckpt.load_tensors(d, "optimizer")
-            state: Dict[int, dict] = {}
-            for key, v in list(flat.items()) + list(ts["optimizer"]["extra"].items()):
-                pid, name = key.split(".", 1)
-                state.setdefault(int(pid), {})[name] = v
-            self.optimizer.load_state_dict({"state": state, "param_groups": ts["optimizer"]["param_groups"]})
+            self.optimizer.load_state_dict(ckpt.unflatten_optimizer_state(flat, ts["optimizer"]))
             self.scheduler.load_state_dict(ts["scheduler"])
-            _set_rng_state(ts["rng"])
+            ckpt.set_rng_state(ts["rng"])
             progress = ts["progress"]
         else:
             weights, index = ckpt.load_tensors(d, "model")
@@ -550,104 +371,78 @@ class Trainer:
             ``"max_minutes"`` or ``"signal"``), ``checkpoint`` (path on rank 0), ``last_loss`` and ``val`` (the last
             validation metrics).
         """
-        cfg, main = self.cfg, self.info.is_main
-        if main:
+        cfg = self.cfg
+        logs = None
+        if self.info.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
             ckpt.atomic_write_text(self.out / "config.json", json.dumps(config_to_dict(cfg), indent=1) + "\n")
-        resume_step = self.step if self.resumed_from is not None else None
-        train_log = _CsvLog(self.out / "train_log.csv", ["step", "epoch", "samples", "lr", "loss", "samples_per_s",
-                                                         "seconds"], resume_step) if main else None
-        val_log = _CsvLog(self.out / "val_log.csv", ["step", "epoch", "samples", "points", "rmse", "mae", "rel",
-                                                     "delta1", "n_images"], resume_step) if main else None
-        tb = _tensorboard(self.out / "tensorboard", cfg.tensorboard) if main else None
-        bar = _progress_bar(self.total_steps, self.step, cfg.progress) if main else None
+            logs = RunLogs(self.out, total_steps=self.total_steps, step=self.step,
+                           resume_step=self.step if self.resumed_from is not None else None,
+                           global_batch=self.global_batch, tensorboard=cfg.tensorboard, progress=cfg.progress,
+                           device=self.device)
         old_handlers = {}
         if threading.current_thread() is threading.main_thread():  # signal handlers only work there
             for sig in (signal.SIGTERM, signal.SIGINT):
                 old_handlers[sig] = signal.signal(sig, self._on_signal)
-        t_start = time.monotonic()
-        stopped, last_ckpt, val, last_loss = "done", None, {}, float("nan")
-        loss_sum = torch.zeros((), device=self.device)
-        n_logged, t_log = 0, time.monotonic()
-        saved_at = -1
-
-        def log_row(epoch: int) -> float:
-            nonlocal n_logged, t_log
-            mean = float(loss_sum) / n_logged
-            dt = time.monotonic() - t_log
-            train_log.write({"step": self.step, "epoch": epoch, "samples": self.samples_seen,
-                             "lr": f"{self.lr():.6g}", "loss": f"{mean:.6f}",
-                             "samples_per_s": f"{n_logged * self.global_batch / dt:.2f}",
-                             "seconds": f"{self.train_seconds:.1f}"})
-            if tb is not None:
-                tb.add_scalar("train/loss", mean, self.step)
-                tb.add_scalar("train/lr", self.lr(), self.step)
-            if bar is not None:
-                bar.set_postfix(loss=f"{mean:.4f}", epoch=epoch)
-            elif cfg.progress:  # no tqdm: a plain line per log row, so a run is never silent until its end
-                print(f"pointfusion train: step {self.step}/{self.total_steps} epoch {epoch} loss {mean:.4f} "
-                      f"lr {self.lr():.3g} {n_logged * self.global_batch / dt:.1f} samples/s", file=sys.stderr,
-                      flush=True)
-            loss_sum.zero_()
-            n_logged, t_log = 0, time.monotonic()
-            return mean
-
         batches = self._batches()
         try:
-            while self.step < self.total_steps:
-                self._sync_epoch()
-                epoch = self.epoch
-                t0 = time.monotonic()
-                loss = self.train_step(next(batches))
-                self.step += 1
-                self.samples_seen += self.global_batch
-                self.train_seconds += time.monotonic() - t0
-                loss_sum += loss
-                n_logged += 1
-                if main and (self.step % cfg.log_every == 0 or self.step == self.total_steps):
-                    last_loss = log_row(epoch)
-                if bar is not None:
-                    bar.update(1)
-                epoch_done = self.epoch > epoch
-                if epoch_done and cfg.validate:
-                    if main:
-                        val = self.validate()
-                        for count, m in val.items():
-                            val_log.write(dict(m, step=self.step, epoch=epoch, samples=self.samples_seen,
-                                               points=count))
-                            if tb is not None:
-                                for k in ("rmse", "mae", "rel", "delta1"):
-                                    tb.add_scalar(f"val/{k}@{count}", m[k], self.step)
-                        if bar is not None and val:
-                            bar.write(f"epoch {epoch}: " + ", ".join(f"rmse@{c}={m['rmse']:.4f}"
-                                                                     for c, m in val.items()))
-                    if self.info.distributed:
-                        dist.barrier()
-                over_time = cfg.max_minutes > 0 and time.monotonic() - t_start > cfg.max_minutes * 60
-                stop = self._agree(over_time or self._stop_signal is not None)
-                periodic = cfg.checkpoint.every_steps and self.step % cfg.checkpoint.every_steps == 0
-                if epoch_done or periodic or stop or self.step == self.total_steps:
-                    if main and stop and n_logged:  # the log ends where the checkpoint is
-                        last_loss = log_row(epoch)
-                    last_ckpt = self.save_checkpoint()
-                    saved_at = self.step
-                if stop:
-                    stopped = "signal" if self._stop_signal is not None else "max_minutes"
-                    break
-            else:
-                if cfg.max_steps and self.step >= cfg.max_steps and \
-                        self.step < math.ceil(cfg.epochs * cfg.epoch_samples / self.global_batch):
-                    stopped = "max_steps"
-            if saved_at != self.step:  # resumed a finished run: the loop did not run
-                last_ckpt = self.save_checkpoint()
+            stopped, last_ckpt, val, last_loss = self._train_loop(batches, logs)
         finally:
             batches.close()  # shuts the DataLoader workers down
             for sig, h in old_handlers.items():
                 signal.signal(sig, h)
-            if bar is not None:
-                bar.close()
-            if tb is not None:
-                tb.close()
+            if logs is not None:
+                logs.close()
         return {"step": self.step, "samples_seen": self.samples_seen, "epoch": self.epoch, "stopped": stopped,
                 "checkpoint": str(last_ckpt) if last_ckpt is not None else None, "last_loss": last_loss,
                 "val": val}
+
+    def _train_loop(self, batches, logs: Optional[RunLogs]) -> tuple:
+        """The steps of :meth:`fit` (``logs`` on rank 0, None on the others); returns ``(stopped, checkpoint, val,
+        last_loss)``."""
+        cfg = self.cfg
+        t_start = time.monotonic()
+        stopped, last_ckpt, val, last_loss = "done", None, {}, float("nan")
+        saved_at = -1
+        while self.step < self.total_steps:
+            self._sync_epoch()
+            epoch = self.epoch
+            t0 = time.monotonic()
+            loss = self.train_step(next(batches))
+            self.step += 1
+            self.samples_seen += self.global_batch
+            self.train_seconds += time.monotonic() - t0
+            if logs is not None:
+                logs.add_loss(loss)
+                if self.step % cfg.log_every == 0 or self.step == self.total_steps:
+                    last_loss = self._log_train_row(logs, epoch)
+                logs.step_done()
+            epoch_done = self.epoch > epoch
+            if epoch_done and cfg.validate:
+                if logs is not None:
+                    val = self.validate()
+                    logs.val_rows(val, step=self.step, epoch=epoch, samples=self.samples_seen)
+                if self.info.distributed:
+                    dist.barrier()
+            over_time = cfg.max_minutes > 0 and time.monotonic() - t_start > cfg.max_minutes * 60
+            stop = self._agree(over_time or self._stop_signal is not None)
+            periodic = cfg.checkpoint.every_steps and self.step % cfg.checkpoint.every_steps == 0
+            if epoch_done or periodic or stop or self.step == self.total_steps:
+                if logs is not None and stop and logs.pending:  # the log ends where the checkpoint is
+                    last_loss = self._log_train_row(logs, epoch)
+                last_ckpt = self.save_checkpoint()
+                saved_at = self.step
+            if stop:
+                stopped = "signal" if self._stop_signal is not None else "max_minutes"
+                break
+        else:
+            if cfg.max_steps and self.step >= cfg.max_steps and \
+                    self.step < math.ceil(cfg.epochs * cfg.epoch_samples / self.global_batch):
+                stopped = "max_steps"
+        if saved_at != self.step:  # resumed a finished run: the loop did not run
+            last_ckpt = self.save_checkpoint()
+        return stopped, last_ckpt, val, last_loss
+
+    def _log_train_row(self, logs: RunLogs, epoch: int) -> float:
+        return logs.train_row(step=self.step, epoch=epoch, samples=self.samples_seen, lr=self.lr(),
+                              seconds=self.train_seconds)
