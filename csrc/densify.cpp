@@ -1,11 +1,12 @@
-// Backend-independent part of pointfusion::densify: the input checks shared by the CPU and CUDA kernels. The fake
-// kernel in pointfusion/ops/densify.py mirrors them message for message (the lengths value check runs in Python
-// for CUDA tensors, when validation is on).
+// Backend-independent part of pointfusion::densify: the input checks and the argument preparation shared by the
+// CPU and CUDA glue (densify_args.h). The fake kernel in pointfusion/ops/densify.py mirrors the checks message for
+// message (the lengths value check runs in Python for CUDA tensors, when validation is on).
 #include <ATen/ATen.h>
 
 #include <cmath>
 
 #include "pointfusion/checks.h"
+#include "pointfusion/densify_args.h"
 #include "pointfusion/ops.h"
 
 namespace pointfusion {
@@ -27,6 +28,27 @@ void check_densify_inputs(const at::Tensor& uv, const at::Tensor& depth, const c
                  ")");
   PF_CHECK_VALUE(sectors == 1 || sectors == 4 || sectors == 8, op, "sectors must be 1, 4 or 8, got ", sectors);
   PF_CHECK_VALUE(std::isfinite(power) && power >= 0.0, op, "power must be a finite number >= 0, got ", power);
+}
+
+DensifyArgs densify_args(const at::Tensor& uv, const at::Tensor& depth, const c10::optional<at::Tensor>& lengths,
+                         int64_t height, int64_t width, int64_t sectors, double power, c10::DeviceType backend) {
+  check_densify_inputs(uv, depth, lengths, height, width, sectors, power);
+  TORCH_INTERNAL_ASSERT(uv.device().type() == backend);
+  if (backend == c10::DeviceType::CPU) check_lengths_values_cpu(lengths, "densify", "lengths", uv.size(1), "N");
+  const at::ScalarType in_type = uv.scalar_type();
+  const at::ScalarType compute_type = in_type == at::kDouble ? at::kDouble : at::kFloat;
+  const at::Tensor u = uv.to(compute_type).contiguous();
+  const int64_t B = uv.size(0);
+  return DensifyArgs{B, uv.size(1), height, width, in_type, compute_type, u, depth.to(compute_type).contiguous(),
+                     lengths.has_value() ? lengths->contiguous() : at::Tensor(),
+                     at::empty({B, 1, height, width}, u.options()), at::empty({B, 1, height, width}, u.options())};
+}
+
+const int64_t* DensifyArgs::lengths_ptr() const { return lengths.defined() ? lengths.data_ptr<int64_t>() : nullptr; }
+
+std::tuple<at::Tensor, at::Tensor> DensifyArgs::result() const {
+  if (in_type != compute_type) return {dense.to(in_type), distance.to(in_type)};
+  return {dense, distance};
 }
 
 }  // namespace pointfusion

@@ -1,6 +1,7 @@
-// Every schema of the pointfusion op library, in one place (house_style §3.1): the API surface in one diff.
-// Backends register in csrc/cpu/*_cpu.cpp and csrc/cuda/*_cuda.cpp; fake kernels and autograd in pointfusion/ops/
-// (one module per op, so no m.set_python_module: torch allows a single module per library).
+// Every schema of the pointfusion op library, in one place (docs/conventions.md, where an op lives): the API
+// surface in one diff; pointfusion.info() lists the ops from the dispatcher, so no other list is kept. Backends
+// register in csrc/cpu/*_cpu.cpp and csrc/cuda/*_cuda.cpp; fake kernels and autograd in pointfusion/ops/ (one
+// module per op, so no m.set_python_module: torch allows a single module per library).
 #include <torch/library.h>
 
 TORCH_LIBRARY(pointfusion, m) {

@@ -1,12 +1,14 @@
-// Backend-independent part of pointfusion::project_points and pointfusion::sparse_depth: the input checks
-// shared by the CPU and CUDA kernels. The fake kernels in pointfusion/ops/projection.py mirror them message for
-// message (the value checks run in Python for CUDA tensors, when validation is on).
+// Backend-independent part of pointfusion::project_points and pointfusion::sparse_depth: the input checks and the
+// argument preparation shared by the CPU and CUDA glue (projection_args.h). The fake kernels in
+// pointfusion/ops/projection.py mirror the checks message for message (the value checks run in Python for CUDA
+// tensors, when validation is on).
 #include <ATen/ATen.h>
 
 #include <cmath>
 
 #include "pointfusion/checks.h"
 #include "pointfusion/ops.h"
+#include "pointfusion/projection_args.h"
 
 namespace pointfusion {
 namespace {
@@ -82,6 +84,34 @@ void check_sparse_depth_inputs(const at::Tensor& pix, const at::Tensor& depth, i
   PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width,
                  ")");
   PF_CHECK_VALUE(reduce == "min" || reduce == "mean", op, "reduce must be 'min' or 'mean', got '", reduce, "'");
+}
+
+ProjectPointsArgs project_points_args(const at::Tensor& points, const at::Tensor& intrinsics,
+                                      const c10::optional<at::Tensor>& extrinsics,
+                                      const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width,
+                                      c10::DeviceType backend) {
+  check_project_points_inputs(points, intrinsics, extrinsics, lengths, height, width);
+  TORCH_INTERNAL_ASSERT(points.device().type() == backend);
+  if (backend == c10::DeviceType::CPU) check_project_points_values_cpu(points, intrinsics, extrinsics, lengths);
+  const at::Tensor p = points.contiguous(), K = intrinsics.contiguous();
+  const at::Tensor E = extrinsics.has_value() ? extrinsics->contiguous() : at::Tensor();
+  const int64_t B = points.size(0), N = points.size(1);
+  return ProjectPointsArgs{B, N, height, width, p, K, E, lengths.has_value() ? lengths->contiguous() : at::Tensor(),
+                           K.dim() == 3 ? 9 : 0, E.defined() && E.dim() == 3 ? 16 : 0,
+                           at::empty({B, N, 2}, p.options()), at::empty({B, N}, p.options()),
+                           at::empty({B, N}, p.options().dtype(at::kLong))};
+}
+
+SparseDepthArgs sparse_depth_args(const at::Tensor& pix, const at::Tensor& depth, int64_t height, int64_t width,
+                                  c10::string_view reduce, c10::DeviceType backend) {
+  check_sparse_depth_inputs(pix, depth, height, width, reduce);
+  TORCH_INTERNAL_ASSERT(pix.device().type() == backend);
+  const int64_t B = pix.size(0), P = height * width;
+  if (backend == c10::DeviceType::CPU) check_pix_values_cpu(pix, "sparse_depth", P);
+  const at::Tensor d = depth.contiguous();
+  return SparseDepthArgs{B, pix.size(1), P, reduce == "mean", pix.contiguous(), d,
+                         at::empty({B, 1, height, width}, d.options()),
+                         at::empty({B, 1, height, width}, d.options().dtype(at::kBool))};
 }
 
 }  // namespace pointfusion

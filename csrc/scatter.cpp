@@ -1,10 +1,11 @@
 // Backend-independent part of pointfusion::scatter_to_image and pointfusion::gather_from_image (and their
-// backward ops): the input checks shared by the CPU and CUDA kernels. The fake kernels in
-// pointfusion/ops/scatter.py mirror them message for message.
+// backward ops): the input checks and the argument preparation shared by the CPU and CUDA glue (scatter_args.h).
+// The fake kernels in pointfusion/ops/scatter.py mirror the checks message for message.
 #include <ATen/ATen.h>
 
 #include "pointfusion/checks.h"
 #include "pointfusion/ops.h"
+#include "pointfusion/scatter_args.h"
 
 namespace pointfusion {
 
@@ -84,6 +85,60 @@ void check_gather_from_image_backward_inputs(const at::Tensor& grad_out, const a
   check_pix(pix, op, grad_out.size(0), grad_out.size(2), grad_out.device());
   PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width,
                  ")");
+}
+
+// ---- entries and kernel arguments (scatter_args.h) -------------------------------------------------------------
+Reduce scatter_to_image_entry(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
+                              c10::string_view reduce, c10::DeviceType backend) {
+  constexpr const char* op = "scatter_to_image";
+  check_scatter_to_image_inputs(features, pix, height, width, reduce);
+  TORCH_INTERNAL_ASSERT(features.device().type() == backend);
+  if (backend == c10::DeviceType::CPU) check_pix_values_cpu(pix, op, height * width);
+  return parse_scatter_reduce(reduce, op);
+}
+
+Reduce scatter_to_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix,
+                                       const c10::optional<at::Tensor>& features,
+                                       const c10::optional<at::Tensor>& out, c10::string_view reduce,
+                                       c10::DeviceType backend) {
+  constexpr const char* op = "_scatter_to_image_backward";
+  check_scatter_to_image_backward_inputs(grad_out, pix, features, out, reduce);
+  TORCH_INTERNAL_ASSERT(grad_out.device().type() == backend);
+  if (backend == c10::DeviceType::CPU) check_pix_values_cpu(pix, op, grad_out.size(2) * grad_out.size(3));
+  return parse_scatter_reduce(reduce, op);
+}
+
+void gather_from_image_entry(const at::Tensor& image, const at::Tensor& pix, c10::DeviceType backend) {
+  check_gather_from_image_inputs(image, pix);
+  TORCH_INTERNAL_ASSERT(image.device().type() == backend);
+  if (backend == c10::DeviceType::CPU) check_pix_values_cpu(pix, "gather_from_image", image.size(2) * image.size(3));
+}
+
+void gather_from_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
+                                      int64_t width, c10::DeviceType backend) {
+  check_gather_from_image_backward_inputs(grad_out, pix, height, width);
+  TORCH_INTERNAL_ASSERT(grad_out.device().type() == backend);
+  if (backend == c10::DeviceType::CPU) check_pix_values_cpu(pix, "_gather_from_image_backward", height * width);
+}
+
+ScatterArgs scatter_args(const at::Tensor& values, const at::Tensor& pix, int64_t height, int64_t width) {
+  const at::Tensor v = values.contiguous();
+  return ScatterArgs{v.size(0), v.size(1), v.size(2), height * width, v, pix.contiguous(),
+                     at::empty({v.size(0), v.size(1), height, width}, v.options())};
+}
+
+GatherArgs gather_args(const at::Tensor& image, const at::Tensor& pix) {
+  const int64_t B = image.size(0), C = image.size(1), N = pix.size(1);
+  return GatherArgs{image_view(image), B, C, N, image.size(2) * image.size(3), pix.contiguous(),
+                    at::empty({B, C, N}, image.options().memory_format(at::MemoryFormat::Contiguous))};
+}
+
+ScatterMaxBackwardArgs scatter_max_backward_args(const at::Tensor& grad_out, const at::Tensor& pix,
+                                                 const at::Tensor& features, const at::Tensor& out) {
+  const at::Tensor f = features.contiguous();
+  return ScatterMaxBackwardArgs{image_view(grad_out), grad_out.size(0), grad_out.size(1), pix.size(1),
+                                grad_out.size(2) * grad_out.size(3), f, out.contiguous(), pix.contiguous(),
+                                at::empty({grad_out.size(0), grad_out.size(1), pix.size(1)}, f.options())};
 }
 
 }  // namespace pointfusion

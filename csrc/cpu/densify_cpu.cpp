@@ -17,7 +17,7 @@
 #include <mutex>
 #include <vector>
 
-#include "pointfusion/checks.h"
+#include "pointfusion/densify_args.h"
 #include "pointfusion/densify_common.h"
 #include "pointfusion/ops.h"
 
@@ -130,33 +130,22 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
 std::tuple<at::Tensor, at::Tensor> densify_cpu(const at::Tensor& uv, const at::Tensor& depth,
                                                const c10::optional<at::Tensor>& lengths, int64_t height,
                                                int64_t width, int64_t sectors, double power) {
-  check_densify_inputs(uv, depth, lengths, height, width, sectors, power);
-  TORCH_INTERNAL_ASSERT(uv.device().is_cpu());
-  check_lengths_values_cpu(lengths, "densify", "lengths", uv.size(1), "N");
-  const int64_t B = uv.size(0), N = uv.size(1);
-  const at::ScalarType in_type = uv.scalar_type();
-  const at::ScalarType compute_type = in_type == at::kDouble ? at::kDouble : at::kFloat;
-  const at::Tensor u = uv.to(compute_type).contiguous();
-  const at::Tensor d = depth.to(compute_type).contiguous();
-  const at::Tensor L = lengths.has_value() ? lengths->contiguous() : at::Tensor();
-  at::Tensor dense = at::empty({B, 1, height, width}, u.options());
-  at::Tensor distance = at::empty({B, 1, height, width}, u.options());
-  if (B > 0) {
-    AT_DISPATCH_FLOATING_TYPES(compute_type, "pointfusion::densify_cpu", [&] {
+  const DensifyArgs a = densify_args(uv, depth, lengths, height, width, sectors, power, c10::DeviceType::CPU);
+  if (a.B > 0) {
+    AT_DISPATCH_FLOATING_TYPES(a.compute_type, "pointfusion::densify_cpu", [&] {
       const scalar_t pw = scalar_t(power);
-      const int64_t* lp = L.defined() ? L.data_ptr<int64_t>() : nullptr;
       auto run = [&](auto sectors_c) {
         constexpr int S = decltype(sectors_c)::value;
-        densify_cpu_impl<scalar_t, S>(u.data_ptr<scalar_t>(), d.data_ptr<scalar_t>(), lp, B, N, height, width, pw,
-                                      dense.data_ptr<scalar_t>(), distance.data_ptr<scalar_t>());
+        densify_cpu_impl<scalar_t, S>(a.uv.data_ptr<scalar_t>(), a.depth.data_ptr<scalar_t>(), a.lengths_ptr(), a.B,
+                                      a.N, height, width, pw, a.dense.data_ptr<scalar_t>(),
+                                      a.distance.data_ptr<scalar_t>());
       };
       if (sectors == 1) run(std::integral_constant<int, 1>());
       else if (sectors == 4) run(std::integral_constant<int, 4>());
       else run(std::integral_constant<int, 8>());
     });
   }
-  if (in_type != compute_type) return {dense.to(in_type), distance.to(in_type)};
-  return {dense, distance};
+  return a.result();
 }
 
 TORCH_LIBRARY_IMPL(pointfusion, CPU, m) { m.impl("densify", &densify_cpu); }

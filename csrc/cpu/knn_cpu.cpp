@@ -95,7 +95,7 @@ std::tuple<at::Tensor, at::Tensor> knn_cpu(const at::Tensor& queries, const at::
   check_lengths_values_cpu(queries_lengths, "knn", "queries_lengths", M, "M");
   check_lengths_values_cpu(points_lengths, "knn", "points_lengths", N, "N");
 
-  // float16/bfloat16 are computed in float32 (house_style §4.8).
+  // float16/bfloat16 are computed in float32 (docs/conventions.md, mixed precision).
   const at::ScalarType in_type = queries.scalar_type();
   const at::ScalarType compute_type = (in_type == at::kDouble) ? at::kDouble : at::kFloat;
   const at::Tensor q = queries.to(compute_type).contiguous();

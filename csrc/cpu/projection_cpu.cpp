@@ -7,8 +7,8 @@
 #include <limits>
 #include <vector>
 
-#include "pointfusion/checks.h"
 #include "pointfusion/ops.h"
+#include "pointfusion/projection_args.h"
 #include "pointfusion/projection_common.h"
 #include "pointfusion/scatter_common.h"
 
@@ -77,43 +77,27 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cpu(const at::Tens
                                                                   const c10::optional<at::Tensor>& extrinsics,
                                                                   const c10::optional<at::Tensor>& lengths,
                                                                   int64_t height, int64_t width) {
-  check_project_points_inputs(points, intrinsics, extrinsics, lengths, height, width);
-  TORCH_INTERNAL_ASSERT(points.device().is_cpu());
-  check_project_points_values_cpu(points, intrinsics, extrinsics, lengths);
-  const int64_t B = points.size(0), N = points.size(1);
-  const at::Tensor p = points.contiguous();
-  const at::Tensor K = intrinsics.contiguous();
-  const at::Tensor E = extrinsics.has_value() ? extrinsics->contiguous() : at::Tensor();
-  const at::Tensor L = lengths.has_value() ? lengths->contiguous() : at::Tensor();
-  at::Tensor pix = at::empty({B, N}, p.options().dtype(at::kLong));
-  at::Tensor uv = at::empty({B, N, 2}, p.options());
-  at::Tensor depth = at::empty({B, N}, p.options());
-  if (B * N == 0) return {uv, depth, pix};
-  AT_DISPATCH_FLOATING_TYPES(p.scalar_type(), "pointfusion::project_points_cpu", [&] {
-    project_points_cpu_impl<scalar_t>(p.data_ptr<scalar_t>(), K.data_ptr<scalar_t>(), K.dim() == 3 ? 9 : 0,
-                                      E.defined() ? E.data_ptr<scalar_t>() : nullptr, E.dim() == 3 ? 16 : 0,
-                                      L.defined() ? L.data_ptr<int64_t>() : nullptr, B, N, height, width,
-                                      pix.data_ptr<int64_t>(), uv.data_ptr<scalar_t>(), depth.data_ptr<scalar_t>());
+  const ProjectPointsArgs a =
+      project_points_args(points, intrinsics, extrinsics, lengths, height, width, c10::DeviceType::CPU);
+  if (a.B * a.N == 0) return {a.uv, a.depth, a.pix};
+  AT_DISPATCH_FLOATING_TYPES(a.points.scalar_type(), "pointfusion::project_points_cpu", [&] {
+    project_points_cpu_impl<scalar_t>(a.points.data_ptr<scalar_t>(), a.K.data_ptr<scalar_t>(), a.k_stride,
+                                      a.E_ptr<scalar_t>(), a.e_stride, a.lengths_ptr(), a.B, a.N, height, width,
+                                      a.pix.data_ptr<int64_t>(), a.uv.data_ptr<scalar_t>(),
+                                      a.depth.data_ptr<scalar_t>());
   });
-  return {uv, depth, pix};
+  return {a.uv, a.depth, a.pix};
 }
 
 std::tuple<at::Tensor, at::Tensor> sparse_depth_cpu(const at::Tensor& pix, const at::Tensor& depth, int64_t height,
                                                     int64_t width, c10::string_view reduce) {
-  check_sparse_depth_inputs(pix, depth, height, width, reduce);
-  TORCH_INTERNAL_ASSERT(pix.device().is_cpu());
-  const int64_t B = pix.size(0), N = pix.size(1), P = height * width;
-  check_pix_values_cpu(pix, "sparse_depth", P);
-  const at::Tensor px = pix.contiguous();
-  const at::Tensor d = depth.contiguous();
-  at::Tensor depth_map = at::empty({B, 1, height, width}, d.options());
-  at::Tensor mask = at::empty({B, 1, height, width}, d.options().dtype(at::kBool));
-  if (B == 0) return {depth_map, mask};
-  AT_DISPATCH_FLOATING_TYPES(d.scalar_type(), "pointfusion::sparse_depth_cpu", [&] {
-    sparse_depth_cpu_impl<scalar_t>(px.data_ptr<int64_t>(), d.data_ptr<scalar_t>(), B, N, P, reduce == "mean",
-                                    depth_map.data_ptr<scalar_t>(), mask.data_ptr<bool>());
+  const SparseDepthArgs a = sparse_depth_args(pix, depth, height, width, reduce, c10::DeviceType::CPU);
+  if (a.B == 0) return {a.depth_map, a.mask};
+  AT_DISPATCH_FLOATING_TYPES(a.depth.scalar_type(), "pointfusion::sparse_depth_cpu", [&] {
+    sparse_depth_cpu_impl<scalar_t>(a.pix.data_ptr<int64_t>(), a.depth.data_ptr<scalar_t>(), a.B, a.N, a.P, a.mean,
+                                    a.depth_map.data_ptr<scalar_t>(), a.mask.data_ptr<bool>());
   });
-  return {depth_map, mask};
+  return {a.depth_map, a.mask};
 }
 
 TORCH_LIBRARY_IMPL(pointfusion, CPU, m) {

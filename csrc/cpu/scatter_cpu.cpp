@@ -9,9 +9,9 @@
 #include <limits>
 #include <vector>
 
-#include "pointfusion/checks.h"
 #include "pointfusion/image_view.h"
 #include "pointfusion/ops.h"
+#include "pointfusion/scatter_args.h"
 #include "pointfusion/scatter_common.h"
 
 namespace pointfusion {
@@ -129,87 +129,68 @@ void scatter_max_backward_cpu_impl(const T* grad, int64_t sB, int64_t sC, int64_
 
 at::Tensor scatter_cpu(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
                        Reduce reduce) {
-  const int64_t B = features.size(0), C = features.size(1), N = features.size(2);
-  const at::Tensor f = features.contiguous();
-  const at::Tensor px = pix.contiguous();
-  at::Tensor out = at::empty({B, C, height, width}, f.options());
-  if (out.numel() == 0) return out;
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, f.scalar_type(), "pointfusion::scatter_cpu", [&] {
-    scatter_cpu_impl<scalar_t>(f.data_ptr<scalar_t>(), px.data_ptr<int64_t>(), B, C, N, height * width, reduce,
-                               out.data_ptr<scalar_t>());
+  const ScatterArgs a = scatter_args(features, pix, height, width);
+  if (a.out.numel() == 0) return a.out;
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, a.values.scalar_type(), "pointfusion::scatter_cpu", [&] {
+    scatter_cpu_impl<scalar_t>(a.values.data_ptr<scalar_t>(), a.pix.data_ptr<int64_t>(), a.B, a.C, a.N, a.P, reduce,
+                               a.out.data_ptr<scalar_t>());
   });
-  return out;
+  return a.out;
 }
 
 at::Tensor gather_cpu(const at::Tensor& image, const at::Tensor& pix, bool divide_by_count) {
-  const ImageView img = image_view(image);
-  const int64_t B = image.size(0), C = image.size(1), N = pix.size(1), P = image.size(2) * image.size(3);
-  const at::Tensor px = pix.contiguous();
-  at::Tensor out = at::empty({B, C, N}, image.options().memory_format(at::MemoryFormat::Contiguous));
-  if (out.numel() == 0) return out;
-  const std::vector<int64_t> counts = divide_by_count ? pixel_counts(px.data_ptr<int64_t>(), B, N, P)
-                                                      : std::vector<int64_t>();
+  const GatherArgs a = gather_args(image, pix);
+  if (a.out.numel() == 0) return a.out;
+  const int64_t* px = a.pix.data_ptr<int64_t>();
+  const std::vector<int64_t> counts = divide_by_count ? pixel_counts(px, a.B, a.N, a.P) : std::vector<int64_t>();
+  const ImageView& img = a.image;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, image.scalar_type(), "pointfusion::gather_cpu", [&] {
     const scalar_t* src = img.tensor.data_ptr<scalar_t>();
     if (divide_by_count) {
-      gather_cpu_impl<scalar_t, true>(src, img.sB, img.sC, img.sP, px.data_ptr<int64_t>(), counts.data(), B, C, N, P,
-                                      out.data_ptr<scalar_t>());
+      gather_cpu_impl<scalar_t, true>(src, img.sB, img.sC, img.sP, px, counts.data(), a.B, a.C, a.N, a.P,
+                                      a.out.data_ptr<scalar_t>());
     } else {
-      gather_cpu_impl<scalar_t, false>(src, img.sB, img.sC, img.sP, px.data_ptr<int64_t>(), nullptr, B, C, N, P,
-                                       out.data_ptr<scalar_t>());
+      gather_cpu_impl<scalar_t, false>(src, img.sB, img.sC, img.sP, px, nullptr, a.B, a.C, a.N, a.P,
+                                       a.out.data_ptr<scalar_t>());
     }
   });
-  return out;
+  return a.out;
 }
 
 }  // namespace
 
 at::Tensor scatter_to_image_cpu(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
                                 c10::string_view reduce) {
-  constexpr const char* op = "scatter_to_image";
-  check_scatter_to_image_inputs(features, pix, height, width, reduce);
-  TORCH_INTERNAL_ASSERT(features.device().is_cpu());
-  check_pix_values_cpu(pix, op, height * width);
-  return scatter_cpu(features, pix, height, width, parse_scatter_reduce(reduce, op));
+  const Reduce r = scatter_to_image_entry(features, pix, height, width, reduce, c10::DeviceType::CPU);
+  return scatter_cpu(features, pix, height, width, r);
 }
 
 at::Tensor scatter_to_image_backward_cpu(const at::Tensor& grad_out, const at::Tensor& pix,
                                          const c10::optional<at::Tensor>& features,
                                          const c10::optional<at::Tensor>& out, c10::string_view reduce) {
-  constexpr const char* op = "_scatter_to_image_backward";
-  check_scatter_to_image_backward_inputs(grad_out, pix, features, out, reduce);
-  TORCH_INTERNAL_ASSERT(grad_out.device().is_cpu());
-  const int64_t B = grad_out.size(0), C = grad_out.size(1), N = pix.size(1);
-  const int64_t P = grad_out.size(2) * grad_out.size(3);
-  check_pix_values_cpu(pix, op, P);
-  const Reduce r = parse_scatter_reduce(reduce, op);
+  const Reduce r = scatter_to_image_backward_entry(grad_out, pix, features, out, reduce, c10::DeviceType::CPU);
   if (r != Reduce::Max) return gather_cpu(grad_out, pix, r == Reduce::Mean);
-  const ImageView g = image_view(grad_out);
-  const at::Tensor f = features->contiguous();
-  const at::Tensor o = out->contiguous();
-  const at::Tensor px = pix.contiguous();
-  at::Tensor grad_features = at::empty({B, C, N}, f.options());
-  if (grad_features.numel() == 0) return grad_features;
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, f.scalar_type(), "pointfusion::scatter_max_bwd_cpu", [&] {
-    scatter_max_backward_cpu_impl<scalar_t>(g.tensor.data_ptr<scalar_t>(), g.sB, g.sC, g.sP, f.data_ptr<scalar_t>(),
-                                            o.data_ptr<scalar_t>(), px.data_ptr<int64_t>(), B, C, N, P,
-                                            grad_features.data_ptr<scalar_t>());
+  const ScatterMaxBackwardArgs a = scatter_max_backward_args(grad_out, pix, *features, *out);
+  if (a.grad_features.numel() == 0) return a.grad_features;
+  const ImageView& g = a.grad;
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, a.features.scalar_type(),
+                                  "pointfusion::scatter_max_bwd_cpu", [&] {
+    scatter_max_backward_cpu_impl<scalar_t>(g.tensor.data_ptr<scalar_t>(), g.sB, g.sC, g.sP,
+                                            a.features.data_ptr<scalar_t>(), a.out.data_ptr<scalar_t>(),
+                                            a.pix.data_ptr<int64_t>(), a.B, a.C, a.N, a.P,
+                                            a.grad_features.data_ptr<scalar_t>());
   });
-  return grad_features;
+  return a.grad_features;
 }
 
 at::Tensor gather_from_image_cpu(const at::Tensor& image, const at::Tensor& pix) {
-  check_gather_from_image_inputs(image, pix);
-  TORCH_INTERNAL_ASSERT(image.device().is_cpu());
-  check_pix_values_cpu(pix, "gather_from_image", image.size(2) * image.size(3));
+  gather_from_image_entry(image, pix, c10::DeviceType::CPU);
   return gather_cpu(image, pix, false);
 }
 
 at::Tensor gather_from_image_backward_cpu(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
                                           int64_t width) {
-  check_gather_from_image_backward_inputs(grad_out, pix, height, width);
-  TORCH_INTERNAL_ASSERT(grad_out.device().is_cpu());
-  check_pix_values_cpu(pix, "_gather_from_image_backward", height * width);
+  gather_from_image_backward_entry(grad_out, pix, height, width, c10::DeviceType::CPU);
   return scatter_cpu(grad_out, pix, height, width, Reduce::Sum);
 }
 

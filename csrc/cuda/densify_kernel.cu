@@ -1,4 +1,4 @@
-// CUDA kernels of pointfusion::densify. Only CUDA headers and csrc/include here (house_style §4.1); the torch glue
+// CUDA kernels of pointfusion::densify. Only CUDA headers and csrc/include here (docs/build.md, rule 1); the torch glue
 // (which sorts the points into their grid cells with ATen) is densify_cuda.cpp. The point rule, the grid and the
 // per-pixel search are shared with the CPU kernel through densify_common.h, so both choose the same points.
 //
@@ -18,12 +18,8 @@ namespace cuda {
 namespace {
 
 constexpr int kThreads = 256;
-constexpr int64_t kMaxBlocks = 1 << 16;  // the kernels loop grid-stride past this
 
-unsigned num_blocks(int64_t work) {
-  const int64_t blocks = (work + kThreads - 1) / kThreads;
-  return unsigned(blocks < kMaxBlocks ? blocks : kMaxBlocks);
-}
+unsigned num_blocks(int64_t work) { return grid_stride_blocks(work, kThreads); }
 
 template <typename T>
 __global__ void densify_keys_kernel(const T* __restrict__ uv, const T* __restrict__ depth,

@@ -1,6 +1,6 @@
 // CUDA glue of the fkaconv ops: checks, device guard, stream, allocation, the transposed weight copies, the
 // inverse neighbour index for grad_x (a stable sort: deterministic), dtype dispatch and the partial reduction.
-// The kernels are in fkaconv_kernel.cu and see no torch headers (house_style §4.1).
+// The kernels are in fkaconv_kernel.cu and see no torch headers (docs/build.md, rule 1).
 #include <ATen/ATen.h>
 #include <ATen/cuda/CUDAContext.h>
 #include <c10/cuda/CUDAGuard.h>
@@ -32,10 +32,6 @@ int64_t rows_per_block(const char* op, const at::Tensor& u, bool backward, bool 
   PF_CHECK(rows > 0, op, "K = ", K, " neighbours do not fit the shared memory of the CUDA kernels (",
            max_smem_bytes(), " bytes per block)");
   return rows;
-}
-
-void check_launch(const char* op, cudaError_t err) {
-  TORCH_CHECK(err == cudaSuccess, "pointfusion::", op, ": CUDA kernel launch failed: ", cudaGetErrorString(err));
 }
 
 // Contiguous inputs and the transposed weight copies the kernels read; `args` points into them.
@@ -100,7 +96,7 @@ std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cuda(const at::Tensor& u, const
     cuda::FkaArgs<scalar_t> a = in.args<scalar_t>();
     a.out_mean = mean.data_ptr<scalar_t>();
     a.out_m2 = m2.data_ptr<scalar_t>();
-    check_launch(op, cuda::fkaconv_forward_launch<scalar_t>(a, false, rows, max_smem_bytes(), stream));
+    check_launch(cuda::fkaconv_forward_launch<scalar_t>(a, false, rows, max_smem_bytes(), stream), op);
   });
   return {mean, m2};
 }
@@ -138,7 +134,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
     a.grad_u = grad_u.data_ptr<scalar_t>();
     a.grad_w = grad_w.data_ptr<scalar_t>();
     a.partial = partial.data_ptr<scalar_t>();
-    check_launch(op, cuda::fkaconv_backward_launch<scalar_t>(a, false, rows, max_smem_bytes(), stream));
+    check_launch(cuda::fkaconv_backward_launch<scalar_t>(a, false, rows, max_smem_bytes(), stream), op);
   });
   const std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);
   return {grad_u, grad_w, g[0], g[1], g[2]};
@@ -160,7 +156,7 @@ at::Tensor fkaconv_aggregate_cuda(const at::Tensor& x, const at::Tensor& u, cons
   AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_cuda", [&] {
     cuda::FkaArgs<scalar_t> a = in.args<scalar_t>();
     a.out_F = out.data_ptr<scalar_t>();
-    check_launch(op, cuda::fkaconv_forward_launch<scalar_t>(a, true, rows, max_smem_bytes(), stream));
+    check_launch(cuda::fkaconv_forward_launch<scalar_t>(a, true, rows, max_smem_bytes(), stream), op);
   });
   return out;
 }
@@ -210,10 +206,11 @@ fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, c
     a.grad_w = grad_w.data_ptr<scalar_t>();
     a.partial = partial.data_ptr<scalar_t>();
     a.align = align.data_ptr<scalar_t>();
-    check_launch(op, cuda::fkaconv_backward_launch<scalar_t>(a, true, rows, max_smem_bytes(), stream));
-    check_launch(op, cuda::fkaconv_grad_x_launch<scalar_t>(align.data_ptr<scalar_t>(), gF.data_ptr<scalar_t>(),
-                                                           order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(),
-                                                           B * N, K, Cin, grad_x.data_ptr<scalar_t>(), stream));
+    check_launch(cuda::fkaconv_backward_launch<scalar_t>(a, true, rows, max_smem_bytes(), stream), op);
+    check_launch(cuda::fkaconv_grad_x_launch<scalar_t>(align.data_ptr<scalar_t>(), gF.data_ptr<scalar_t>(),
+                                                       order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), B * N,
+                                                       K, Cin, grad_x.data_ptr<scalar_t>(), stream),
+                 op);
   });
   const std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);
   return {grad_x, grad_u, grad_w, g[0], g[1], g[2], g[3], g[4]};

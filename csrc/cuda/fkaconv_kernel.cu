@@ -1,4 +1,4 @@
-// CUDA kernels of the fkaconv ops. Only CUDA headers and csrc/include here (house_style §4.1); the torch glue is
+// CUDA kernels of the fkaconv ops. Only CUDA headers and csrc/include here (docs/build.md, rule 1); the torch glue is
 // fkaconv_cuda.cpp. The per-entry maths (layers, max-pool rule, norm backward) is fkaconv_common.h, shared with
 // the CPU kernels, and every cross-entry sum runs in the CPU's order (entries in increasing k).
 //

@@ -1,5 +1,5 @@
 // CUDA glue of pointfusion::knn: checks, device guard, stream, allocation, dtype dispatch; the kernels are in
-// knn_kernel.cu and see no torch headers (house_style §4.1).
+// knn_kernel.cu and see no torch headers (docs/build.md, rule 1).
 #include <ATen/ATen.h>
 #include <ATen/cuda/CUDAContext.h>
 #include <c10/cuda/CUDAGuard.h>
@@ -38,12 +38,11 @@ std::tuple<at::Tensor, at::Tensor> knn_cuda(const at::Tensor& queries, const at:
   }
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES(compute_type, "pointfusion::knn_cuda", [&] {
-    const cudaError_t err = cuda::knn_launch<scalar_t>(
+    check_launch(cuda::knn_launch<scalar_t>(
         q.data_ptr<scalar_t>(), p.data_ptr<scalar_t>(), ql.defined() ? ql.data_ptr<int64_t>() : nullptr,
         pl.defined() ? pl.data_ptr<int64_t>() : nullptr, B, M, N, D, k, chunks, dist.data_ptr<scalar_t>(),
         idx.data_ptr<int64_t>(), chunks > 1 ? scratch_dist.data_ptr<scalar_t>() : nullptr,
-        chunks > 1 ? scratch_idx.data_ptr<int32_t>() : nullptr, stream);
-    TORCH_CHECK(err == cudaSuccess, "pointfusion::knn: CUDA kernel launch failed: ", cudaGetErrorString(err));
+        chunks > 1 ? scratch_idx.data_ptr<int32_t>() : nullptr, stream), "knn");
   });
   return {dist.to(in_type), idx};
 }

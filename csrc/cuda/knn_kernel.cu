@@ -1,4 +1,4 @@
-// CUDA kernels of pointfusion::knn. Only CUDA headers and csrc/include here (house_style §4.1); the torch glue
+// CUDA kernels of pointfusion::knn. Only CUDA headers and csrc/include here (docs/build.md, rule 1); the torch glue
 // is knn_cuda.cpp. Maths and the ordering rule are shared with the CPU kernel through knn_common.h.
 #include <cuda_runtime.h>
 

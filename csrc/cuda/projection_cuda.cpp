@@ -1,6 +1,6 @@
 // CUDA glue of pointfusion::project_points and pointfusion::sparse_depth: checks, device guard, stream,
 // allocation, dtype dispatch; the kernels are in projection_kernel.cu (and, for the mean depth, the pixel
-// segments of scatter_kernel.cu) and see no torch headers (house_style §4.1). The value checks that need a sync
+// segments of scatter_kernel.cu) and see no torch headers (docs/build.md, rule 1). The value checks that need a sync
 // (intrinsics, lengths, pix ranges) run in Python when validation is on.
 #include <ATen/ATen.h>
 #include <ATen/cuda/CUDAContext.h>
@@ -9,61 +9,42 @@
 
 #include "pointfusion/checks.h"
 #include "pointfusion/ops.h"
+#include "pointfusion/projection_args.h"
 #include "pointfusion/projection_launch.h"
 #include "pointfusion/scatter_launch.h"
 
 namespace pointfusion {
-namespace {
-
-void check_launch(cudaError_t err, const char* op) {
-  TORCH_CHECK(err == cudaSuccess, "pointfusion::", op, ": CUDA kernel launch failed: ", cudaGetErrorString(err));
-}
-
-}  // namespace
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cuda(const at::Tensor& points,
                                                                    const at::Tensor& intrinsics,
                                                                    const c10::optional<at::Tensor>& extrinsics,
                                                                    const c10::optional<at::Tensor>& lengths,
                                                                    int64_t height, int64_t width) {
-  check_project_points_inputs(points, intrinsics, extrinsics, lengths, height, width);
-  TORCH_INTERNAL_ASSERT(points.device().is_cuda());
+  const ProjectPointsArgs a =
+      project_points_args(points, intrinsics, extrinsics, lengths, height, width, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(points.device());
-  const int64_t B = points.size(0), N = points.size(1);
-  const at::Tensor p = points.contiguous();
-  const at::Tensor K = intrinsics.contiguous();
-  const at::Tensor E = extrinsics.has_value() ? extrinsics->contiguous() : at::Tensor();
-  const at::Tensor L = lengths.has_value() ? lengths->contiguous() : at::Tensor();
-  at::Tensor pix = at::empty({B, N}, p.options().dtype(at::kLong));
-  at::Tensor uv = at::empty({B, N, 2}, p.options());
-  at::Tensor depth = at::empty({B, N}, p.options());
-  if (B * N == 0) return {uv, depth, pix};
+  if (a.B * a.N == 0) return {a.uv, a.depth, a.pix};
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  AT_DISPATCH_FLOATING_TYPES(p.scalar_type(), "pointfusion::project_points_cuda", [&] {
+  AT_DISPATCH_FLOATING_TYPES(a.points.scalar_type(), "pointfusion::project_points_cuda", [&] {
     check_launch(cuda::project_points_launch<scalar_t>(
-                     p.data_ptr<scalar_t>(), K.data_ptr<scalar_t>(), K.dim() == 3 ? 9 : 0,
-                     E.defined() ? E.data_ptr<scalar_t>() : nullptr, E.dim() == 3 ? 16 : 0,
-                     L.defined() ? L.data_ptr<int64_t>() : nullptr, B, N, height, width, pix.data_ptr<int64_t>(),
-                     uv.data_ptr<scalar_t>(), depth.data_ptr<scalar_t>(), stream),
+                     a.points.data_ptr<scalar_t>(), a.K.data_ptr<scalar_t>(), a.k_stride, a.E_ptr<scalar_t>(),
+                     a.e_stride, a.lengths_ptr(), a.B, a.N, height, width, a.pix.data_ptr<int64_t>(),
+                     a.uv.data_ptr<scalar_t>(), a.depth.data_ptr<scalar_t>(), stream),
                  "project_points");
   });
-  return {uv, depth, pix};
+  return {a.uv, a.depth, a.pix};
 }
 
 std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, const at::Tensor& depth,
                                                      int64_t height, int64_t width, c10::string_view reduce) {
   constexpr const char* op = "sparse_depth";
-  check_sparse_depth_inputs(pix, depth, height, width, reduce);
-  TORCH_INTERNAL_ASSERT(pix.device().is_cuda());
+  const SparseDepthArgs a = sparse_depth_args(pix, depth, height, width, reduce, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(pix.device());
-  const int64_t B = pix.size(0), N = pix.size(1), P = height * width;
-  const at::Tensor px = pix.contiguous();
-  const at::Tensor d = depth.contiguous();
-  at::Tensor depth_map = at::empty({B, 1, height, width}, d.options());
-  at::Tensor mask = at::empty({B, 1, height, width}, d.options().dtype(at::kBool));
+  const int64_t B = a.B, N = a.N, P = a.P;
+  const at::Tensor &px = a.pix, &d = a.depth, &depth_map = a.depth_map, &mask = a.mask;
   if (B == 0) return {depth_map, mask};
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  if (reduce == "min") {
+  if (!a.mean) {
     AT_DISPATCH_FLOATING_TYPES(d.scalar_type(), "pointfusion::sparse_depth_cuda", [&] {
       check_launch(cuda::sparse_depth_min_launch<scalar_t>(px.data_ptr<int64_t>(), d.data_ptr<scalar_t>(), B, N, P,
                                                            depth_map.data_ptr<scalar_t>(), mask.data_ptr<bool>(),

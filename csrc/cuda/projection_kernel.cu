@@ -1,5 +1,5 @@
 // CUDA kernels of pointfusion::project_points and the z-buffer of pointfusion::sparse_depth. Only CUDA headers and
-// csrc/include here (house_style §4.1); the torch glue is projection_cuda.cpp. The maths and the pixel rule are
+// csrc/include here (docs/build.md, rule 1); the torch glue is projection_cuda.cpp. The maths and the pixel rule are
 // shared with the CPU kernels through projection_common.h.
 #include <cuda_runtime.h>
 
@@ -14,12 +14,8 @@ namespace cuda {
 namespace {
 
 constexpr int kThreads = 256;
-constexpr int64_t kMaxBlocks = 1 << 16;  // the kernels loop grid-stride past this
 
-unsigned num_blocks(int64_t work) {
-  const int64_t blocks = (work + kThreads - 1) / kThreads;
-  return unsigned(blocks < kMaxBlocks ? blocks : kMaxBlocks);
-}
+unsigned num_blocks(int64_t work) { return grid_stride_blocks(work, kThreads); }
 
 // Bit patterns of positive floats order like the floats, so an unsigned atomicMin on them is a float min.
 template <typename T> struct DepthBits;

@@ -1,6 +1,6 @@
 // CUDA glue of pointfusion::scatter_to_image and pointfusion::gather_from_image (and their backward ops):
 // checks, device guard, stream, allocation, dtype dispatch; the kernels are in scatter_kernel.cu and see no torch
-// headers (house_style §4.1). pix value checks (a sync) run in Python when validation is on; the kernels treat
+// headers (docs/build.md, rule 1). pix value checks (a sync) run in Python when validation is on; the kernels treat
 // out-of-range values as -1.
 #include <ATen/ATen.h>
 #include <ATen/Context.h>
@@ -15,6 +15,7 @@
 #include "pointfusion/checks.h"
 #include "pointfusion/image_view.h"
 #include "pointfusion/ops.h"
+#include "pointfusion/scatter_args.h"
 #include "pointfusion/scatter_launch.h"
 
 namespace pointfusion {
@@ -29,49 +30,42 @@ template <typename scalar_t> auto cuda_ptr(const at::Tensor& t) {
   return reinterpret_cast<typename CudaType<scalar_t>::type*>(t.data_ptr<scalar_t>());
 }
 
-void check_launch(cudaError_t err, const char* op) {
-  TORCH_CHECK(err == cudaSuccess, "pointfusion::", op, ": CUDA kernel launch failed: ", cudaGetErrorString(err));
-}
-
 // reduce-scatter of values [B, C, N] into [B, C, H, W] over the sorted segments: deterministic.
 at::Tensor scatter_sorted(const at::Tensor& values, const at::Tensor& pix, int64_t height, int64_t width,
                           Reduce reduce, const char* op) {
-  const int64_t B = values.size(0), C = values.size(1), N = values.size(2), P = height * width;
-  const at::Tensor v = values.contiguous();
-  const at::Tensor px = pix.contiguous();
-  at::Tensor out = at::empty({B, C, height, width}, v.options());
-  if (out.numel() == 0) return out;
-  if (N == 0) return out.zero_();
+  const ScatterArgs a = scatter_args(values, pix, height, width);
+  if (a.out.numel() == 0) return a.out;
+  if (a.N == 0) return a.out.zero_();
   at::Tensor scratch;
-  const cuda::PixelSegments seg = pixel_segments_cuda(px, P, scratch, op);
+  const cuda::PixelSegments seg = pixel_segments_cuda(a.pix, a.P, scratch, op);
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, v.scalar_type(), "pointfusion::scatter_cuda", [&] {
-    check_launch(cuda::scatter_launch(cuda_ptr<scalar_t>(v), seg, B, C, N, P, reduce, cuda_ptr<scalar_t>(out), stream),
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, a.values.scalar_type(), "pointfusion::scatter_cuda", [&] {
+    check_launch(cuda::scatter_launch(cuda_ptr<scalar_t>(a.values), seg, a.B, a.C, a.N, a.P, reduce,
+                                      cuda_ptr<scalar_t>(a.out), stream),
                  op);
   });
-  return out;
+  return a.out;
 }
 
 // out [B, C, N] = image at the points' pixels (divided by the pixel's point count when divide_by_count).
 at::Tensor gather_cuda(const at::Tensor& image, const at::Tensor& pix, bool divide_by_count, const char* op) {
-  const ImageView img = image_view(image);
-  const int64_t B = image.size(0), C = image.size(1), N = pix.size(1), P = image.size(2) * image.size(3);
-  const at::Tensor px = pix.contiguous();
-  at::Tensor out = at::empty({B, C, N}, image.options().memory_format(at::MemoryFormat::Contiguous));
-  if (out.numel() == 0) return out;
+  const GatherArgs a = gather_args(image, pix);
+  if (a.out.numel() == 0) return a.out;
+  const int64_t* px = a.pix.data_ptr<int64_t>();
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   at::Tensor counts;
   if (divide_by_count) {
-    counts = at::empty({B, P}, px.options().dtype(at::kInt));
-    check_launch(cuda::pixel_counts_launch(px.data_ptr<int64_t>(), B, N, P, counts.data_ptr<int32_t>(), stream), op);
+    counts = at::empty({a.B, a.P}, a.pix.options().dtype(at::kInt));
+    check_launch(cuda::pixel_counts_launch(px, a.B, a.N, a.P, counts.data_ptr<int32_t>(), stream), op);
   }
+  const ImageView& img = a.image;
   AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, image.scalar_type(), "pointfusion::gather_cuda", [&] {
-    check_launch(cuda::gather_launch(cuda_ptr<scalar_t>(img.tensor), img.sB, img.sC, img.sP, img.channels_last(),
-                                     px.data_ptr<int64_t>(), divide_by_count ? counts.data_ptr<int32_t>() : nullptr,
-                                     B, C, N, P, cuda_ptr<scalar_t>(out), stream),
+    check_launch(cuda::gather_launch(cuda_ptr<scalar_t>(img.tensor), img.sB, img.sC, img.sP, img.channels_last(), px,
+                                     divide_by_count ? counts.data_ptr<int32_t>() : nullptr, a.B, a.C, a.N, a.P,
+                                     cuda_ptr<scalar_t>(a.out), stream),
                  op);
   });
-  return out;
+  return a.out;
 }
 
 }  // namespace
@@ -94,46 +88,36 @@ cuda::PixelSegments pixel_segments_cuda(const at::Tensor& pix, int64_t P, at::Te
 
 at::Tensor scatter_to_image_cuda(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
                                  c10::string_view reduce) {
-  constexpr const char* op = "scatter_to_image";
-  check_scatter_to_image_inputs(features, pix, height, width, reduce);
-  TORCH_INTERNAL_ASSERT(features.device().is_cuda());
+  const Reduce r = scatter_to_image_entry(features, pix, height, width, reduce, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(features.device());
-  return scatter_sorted(features, pix, height, width, parse_scatter_reduce(reduce, op), op);
+  return scatter_sorted(features, pix, height, width, r, "scatter_to_image");
 }
 
 at::Tensor scatter_to_image_backward_cuda(const at::Tensor& grad_out, const at::Tensor& pix,
                                           const c10::optional<at::Tensor>& features,
                                           const c10::optional<at::Tensor>& out, c10::string_view reduce) {
   constexpr const char* op = "_scatter_to_image_backward";
-  check_scatter_to_image_backward_inputs(grad_out, pix, features, out, reduce);
-  TORCH_INTERNAL_ASSERT(grad_out.device().is_cuda());
+  const Reduce r = scatter_to_image_backward_entry(grad_out, pix, features, out, reduce, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(grad_out.device());
-  const Reduce r = parse_scatter_reduce(reduce, op);
   if (r != Reduce::Max) return gather_cuda(grad_out, pix, r == Reduce::Mean, op);
-
-  const int64_t B = grad_out.size(0), C = grad_out.size(1), N = pix.size(1);
-  const int64_t P = grad_out.size(2) * grad_out.size(3);
-  const ImageView g = image_view(grad_out);
-  const at::Tensor f = features->contiguous();
-  const at::Tensor o = out->contiguous();
-  const at::Tensor px = pix.contiguous();
-  at::Tensor grad_features = at::empty({B, C, N}, f.options());
-  if (grad_features.numel() == 0) return grad_features;
+  const ScatterMaxBackwardArgs a = scatter_max_backward_args(grad_out, pix, *features, *out);
+  if (a.grad_features.numel() == 0) return a.grad_features;
   at::Tensor scratch;
-  const cuda::PixelSegments seg = pixel_segments_cuda(px, P, scratch, op);
+  const cuda::PixelSegments seg = pixel_segments_cuda(a.pix, a.P, scratch, op);
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, f.scalar_type(), "pointfusion::scatter_max_bwd_cuda", [&] {
+  const ImageView& g = a.grad;
+  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, a.features.scalar_type(),
+                                  "pointfusion::scatter_max_bwd_cuda", [&] {
     check_launch(cuda::scatter_max_backward_launch(cuda_ptr<scalar_t>(g.tensor), g.sB, g.sC, g.sP,
-                                                   cuda_ptr<scalar_t>(f), cuda_ptr<scalar_t>(o), seg, B, C, N, P,
-                                                   cuda_ptr<scalar_t>(grad_features), stream),
+                                                   cuda_ptr<scalar_t>(a.features), cuda_ptr<scalar_t>(a.out), seg,
+                                                   a.B, a.C, a.N, a.P, cuda_ptr<scalar_t>(a.grad_features), stream),
                  op);
   });
-  return grad_features;
+  return a.grad_features;
 }
 
 at::Tensor gather_from_image_cuda(const at::Tensor& image, const at::Tensor& pix) {
-  check_gather_from_image_inputs(image, pix);
-  TORCH_INTERNAL_ASSERT(image.device().is_cuda());
+  gather_from_image_entry(image, pix, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(image.device());
   return gather_cuda(image, pix, false, "gather_from_image");
 }
@@ -141,8 +125,7 @@ at::Tensor gather_from_image_cuda(const at::Tensor& image, const at::Tensor& pix
 at::Tensor gather_from_image_backward_cuda(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
                                            int64_t width) {
   constexpr const char* op = "_gather_from_image_backward";
-  check_gather_from_image_backward_inputs(grad_out, pix, height, width);
-  TORCH_INTERNAL_ASSERT(grad_out.device().is_cuda());
+  gather_from_image_backward_entry(grad_out, pix, height, width, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(grad_out.device());
   // Deterministic algorithms requested: the sorted sum-scatter instead of float atomics.
   if (at::globalContext().deterministicAlgorithms()) {

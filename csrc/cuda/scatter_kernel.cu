@@ -1,6 +1,6 @@
 // CUDA kernels of pointfusion::scatter_to_image and pointfusion::gather_from_image (and their backward ops), and
 // the pixel segments that the mean of pointfusion::sparse_depth reuses. Only CUDA headers (runtime, cub) and
-// csrc/include here (house_style §4.1); the torch glue is scatter_cuda.cpp.
+// csrc/include here (docs/build.md, rule 1); the torch glue is scatter_cuda.cpp.
 //
 // Determinism: the forward scatters reduce each pixel's points in increasing index, read from a stable radix
 // sort by pixel, so they match the CPU kernels bit for bit; the backward of scatter reads each point's pixel.

@@ -1,5 +1,5 @@
 // Launchers of the CUDA dense fill kernels (csrc/cuda/densify_kernel.cu). Raw pointers, sizes and a stream only,
-// so the kernels compile with nvcc alone (house_style §4.1); the torch-facing glue, which sorts the points into
+// so the kernels compile with nvcc alone (docs/build.md, rule 1); the torch-facing glue, which sorts the points into
 // their cells with ATen, is csrc/cuda/densify_cuda.cpp. Every launcher fully writes its outputs and returns the
 // launch status.
 #pragma once

@@ -1,6 +1,6 @@
 // FKAConv alignment-MLP maths shared by the CPU kernels (fkaconv_cpu.cpp) and the CUDA kernels
 // (fkaconv_kernel.cu): the per-neighbour forward layers, their backward pieces, the max-pool rule and the
-// layout of the parameter-gradient partials. No torch headers (house_style §4.1).
+// layout of the parameter-gradient partials. No torch headers (docs/build.md, rule 1).
 //
 // One support point ("row") has K neighbour entries. Per entry, with S kernel elements:
 //   z1 = fc1 u                          h1 = relu((z1 - mean1) * scale1 + shift1)

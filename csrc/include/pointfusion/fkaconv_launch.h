@@ -1,5 +1,5 @@
 // Launchers of the CUDA fkaconv kernels (csrc/cuda/fkaconv_kernel.cu). Raw pointers, sizes and a stream only,
-// so the kernels compile with nvcc alone (house_style §4.1); the torch-facing glue is csrc/cuda/fkaconv_cuda.cpp.
+// so the kernels compile with nvcc alone (docs/build.md, rule 1); the torch-facing glue is csrc/cuda/fkaconv_cuda.cpp.
 // Argument meanings and shapes are those of the ops (include/pointfusion/ops.h); S = 16 kernel elements.
 #pragma once
 

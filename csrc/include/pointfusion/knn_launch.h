@@ -1,5 +1,5 @@
 // Launchers of the CUDA kNN kernels (csrc/cuda/knn_kernel.cu). Raw pointers, sizes and a stream only, so the
-// kernels compile with nvcc alone (house_style §4.1); the torch-facing glue is csrc/cuda/knn_cuda.cpp.
+// kernels compile with nvcc alone (docs/build.md, rule 1); the torch-facing glue is csrc/cuda/knn_cuda.cpp.
 #pragma once
 
 #include <cuda_runtime_api.h>

@@ -1,5 +1,5 @@
 // Launchers of the CUDA projection and z-buffer kernels (csrc/cuda/projection_kernel.cu). Raw pointers, sizes
-// and a stream only, so the kernels compile with nvcc alone (house_style §4.1); the torch-facing glue is
+// and a stream only, so the kernels compile with nvcc alone (docs/build.md, rule 1); the torch-facing glue is
 // csrc/cuda/projection_cuda.cpp. Every launcher fully writes its outputs and returns the launch status.
 #pragma once
 

@@ -4,7 +4,7 @@
 // A point n of batch b sits in pixel pix[b, n], a flat index into the H * W grid; -1 means "no pixel" (padding,
 // behind the camera, outside the grid, non-finite). Out-of-range values are rejected by the input checks when
 // they run and are treated as -1 by every kernel otherwise, so no value can make a kernel read or write out of
-// bounds (house_style §4.5).
+// bounds (docs/conventions.md, validation and error messages).
 //
 // Reductions visit the points of a pixel in increasing point index (the CPU loops in order, the CUDA kernels
 // read stably sorted segments), with the same accumulator type, so both backends give the same bits.

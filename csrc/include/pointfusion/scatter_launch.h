@@ -1,5 +1,5 @@
 // Launchers of the CUDA scatter/gather kernels (csrc/cuda/scatter_kernel.cu). Raw pointers, sizes and a stream
-// only, so the kernels compile with nvcc alone (house_style §4.1); the torch-facing glue is
+// only, so the kernels compile with nvcc alone (docs/build.md, rule 1); the torch-facing glue is
 // csrc/cuda/scatter_cuda.cpp. Every launcher fully writes its outputs and returns the launch status.
 //
 // T is float, double, __half or __nv_bfloat16; half types accumulate in float. pix is [B, N] int64 and any value
