@@ -7,15 +7,19 @@ import torch
 
 from ._loader import build_facts
 
-OPS = ("knn", "project_points", "sparse_depth", "scatter_to_image", "_scatter_to_image_backward", "gather_from_image",
-       "_gather_from_image_backward", "fkaconv_stats", "_fkaconv_stats_backward", "fkaconv_aggregate",
-       "_fkaconv_aggregate_backward", "densify")
+_KEYS = ("CPU", "CUDA", "Meta", "Autograd", "AutocastCUDA", "AutocastCPU")
+
+
+def registered_ops() -> list[str]:
+    """The ops of the ``pointfusion`` library as the dispatcher knows them (schemas of csrc/pointfusion.cpp and
+    any op defined from Python), without the namespace: each public op followed by its ``_..._backward`` ops."""
+    names = [n.split("::", 1)[1] for n in torch._C._dispatch_get_all_op_names() if n.startswith("pointfusion::")]
+    return sorted(names, key=lambda n: (n.lstrip("_"), n))
 
 
 def _kernels(op: str) -> list[str]:
     name = f"pointfusion::{op}"
-    return [key for key in ("CPU", "CUDA", "Meta", "Autograd", "AutocastCUDA", "AutocastCPU")
-            if torch._C._dispatch_has_kernel_for_dispatch_key(name, key)]
+    return [key for key in _KEYS if torch._C._dispatch_has_kernel_for_dispatch_key(name, key)]
 
 
 def info() -> dict:
@@ -43,6 +47,6 @@ def info() -> dict:
         if torch.cuda.is_available() else [],
         "cxx": native.get("cxx", facts.get("cxx_compiler")),
         "python": platform.python_version(),
-        "ops": {op: _kernels(op) for op in OPS} if _C is not None else {},
+        "ops": {op: _kernels(op) for op in registered_ops()} if _C is not None else {},
     }
     return out

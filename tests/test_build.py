@@ -27,7 +27,7 @@ def _nvcc():
 
 
 def test_cu_files_include_no_torch_headers():
-    # house_style §4.1: kernels must build with nvcc alone, so CI can compile them with a CPU-only torch
+    # docs/build.md, rule 1: kernels must build with nvcc alone, so CI can compile them with a CPU-only torch
     assert CU_FILES, "no .cu files found"
     bad = re.compile(r'#\s*include\s*[<"](ATen|c10|torch|caffe2)/')
     for f in CU_FILES:
@@ -69,6 +69,15 @@ def test_info_reports_build():
     if torch.version.cuda:
         assert "cuda" in info["backends"] and info["cuda_architectures"]
         assert "CUDA" in info["ops"]["knn"]
+
+
+def test_info_lists_every_schema():
+    # info()'s op list comes from the dispatcher: every schema of csrc/pointfusion.cpp (and any op defined from
+    # Python), each with its CPU and Meta (fake) kernels
+    schemas = re.findall(r'm\.def\("(\w+)\(', (ROOT / "csrc" / "pointfusion.cpp").read_text())
+    ops = pointfusion.info()["ops"]
+    assert len(schemas) >= 12 and set(schemas) <= set(ops)
+    assert all("CPU" in ops[op] and "Meta" in ops[op] for op in schemas), ops
 
 
 def test_version_mismatch_is_a_clear_import_error():
