@@ -9,7 +9,7 @@ import torch
 try:
     from hypothesis import settings
 
-    # Derandomized and capped so the suite is reproducible and fits the CI budget (house_style §4.10).
+    # Derandomized and capped so the suite is reproducible and fits the CI budget (docs/conventions.md, tests).
     settings.register_profile("ci", deadline=None, derandomize=True, max_examples=25, print_blob=True)
     settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 except ImportError:  # hypothesis is a test extra; its tests skip without it

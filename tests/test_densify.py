@@ -1,6 +1,7 @@
-"""pointfusion.ops.densify_uv / densify: the reference (hand-computed values, ties, edge cases), the kernels against
-it, scipy griddata (nearest: exact; linear: the fill's RMSE on synthetic frames), opcheck, compile, CPU/CUDA
-parity and every error message (C++ checks and fake kernel)."""
+"""pointfusion.ops.densify_uv / densify: the shared op tester (tests/op_tester.py: registered kernels, the kernels
+against the reference, no gradient, opcheck, compile, CPU/CUDA parity, every error message of the C++ checks and
+of the fake kernel), then the reference itself (hand-computed values, ties, edge cases), scipy griddata (nearest:
+exact; linear: the fill's RMSE on synthetic frames), the wrapper and the CUDA specifics."""
 from __future__ import annotations
 
 import math
@@ -15,6 +16,7 @@ from pointfusion import reference
 from pointfusion.ops import Densified, densify, densify_uv, project_points
 
 from conftest import CUDA_SKIP
+from op_tester import ErrorCase, OpSpec, OpTester, Sample
 
 DENSIFY = torch.ops.pointfusion.densify.default
 
@@ -31,28 +33,6 @@ def _cloud(B, N, H, W, dtype=torch.float32, device="cpu", margin=1.0, seed=0):
         z[:, 3] = -1.0
         z[:, 4] = 0.0
     return uv.to(device, dtype), z.to(device, dtype)
-
-
-def _assert_matches_reference(uv, z, H, W, lengths=None, sectors=4, power=2.0):
-    out = densify_uv(uv, z, (H, W), lengths=lengths, sectors=sectors, power=power)
-    ref = reference.densify(uv.cpu(), z.cpu(), (H, W), lengths=None if lengths is None else lengths.cpu(),
-                            sectors=sectors, power=power)
-    B = uv.shape[0]
-    assert isinstance(out, Densified)
-    assert out.depth.shape == (B, 1, H, W) and out.distance.shape == (B, 1, H, W)
-    assert out.depth.dtype == uv.dtype and out.distance.dtype == uv.dtype
-    tol = 1e-12 if uv.dtype == torch.float64 else 2e-6
-    # the distance is that of the same nearest point: correctly rounded in both (at most an ulp apart on CUDA)
-    torch.testing.assert_close(out.distance.cpu(), ref[1], rtol=tol, atol=0)
-    torch.testing.assert_close(out.depth.cpu(), ref[0], rtol=tol * 5, atol=tol)
-
-
-def test_densify_kernels_registered():
-    name = "pointfusion::densify"
-    assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CPU")
-    if torch.cuda.is_available():
-        assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CUDA")
-    assert not pointfusion._config.reference_requested()
 
 
 # ---- the reference itself: hand-computed values ---------------------------------------------------------------------
@@ -109,19 +89,7 @@ def test_points_on_pixel_centres_are_reproduced(device):
             assert torch.equal(out.distance.view(-1)[pix.to(device)].cpu(), torch.zeros(30, dtype=dtype))
 
 
-# ---- kernels vs reference --------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("sectors", [1, 4, 8])
-def test_densify_matches_reference(device, dtype, sectors):
-    cases = [(2, 60, 17, 23), (1, 5, 1, 1), (1, 7, 1, 19), (2, 9, 21, 1), (3, 200, 12, 40), (1, 1, 6, 6)]
-    for k, (B, N, H, W) in enumerate(cases):
-        uv, z = _cloud(B, N, H, W, dtype, device, seed=k)
-        lengths = torch.randint(0, N + 1, (B,), generator=torch.Generator().manual_seed(k)).to(device)
-        for power in (2.0, 1.0, 0.0, 3.5, 12.0):
-            _assert_matches_reference(uv, z, H, W, sectors=sectors, power=power)
-        _assert_matches_reference(uv, z, H, W, lengths=lengths, sectors=sectors)
-
-
+# ---- kernels vs reference (beyond the tester's samples) ---------------------------------------------------------
 def test_densify_matches_reference_structured(device):
     # patterns that stress the grid search: integer (pixel-centre) coordinates with many ties, points on cell and
     # pixel edges (x.5), all points in one corner (empty sectors, long searches), LiDAR-like rows, many points
@@ -178,14 +146,6 @@ def test_densify_half_types_and_autocast():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = densify_uv(uv, z, (10, 12))
     assert out.depth.dtype == torch.float32 and torch.equal(out.depth, ref.depth)
-
-
-def test_densify_no_gradient():
-    uv, z = _cloud(1, 20, 6, 7)
-    uv.requires_grad_()
-    z.requires_grad_()
-    out = densify_uv(uv, z, (6, 7))
-    assert not out.depth.requires_grad and not out.distance.requires_grad
 
 
 def test_densify_points_matches_projection():
@@ -254,84 +214,38 @@ def test_rmse_within_10_percent_of_linear_on_synthetic_frames():
         assert ratio <= 1.10, (n, ratio)
 
 
-# ---- opcheck, compile ------------------------------------------------------------------------------------------------
-def test_densify_opcheck(device):
-    uv, z = _cloud(2, 40, 9, 11, device=device)
-    L = torch.tensor([40, 17], device=device)
-    for args in [(uv, z, L, 9, 11, 4, 2.0), (uv, z, None, 9, 11, 8, 1.0), (uv.double(), z.double(), None, 3, 5, 1,
-                                                                            2.0)]:
-        torch.library.opcheck(DENSIFY, args)
-
-
-def test_densify_compile_fullgraph(device):
-    uv, z = _cloud(2, 40, 9, 11, device=device)
-    K = torch.tensor([[10.0, 0, 5], [0, 10.0, 4], [0, 0, 1]], device=device)
-    pts = torch.randn(2, 50, 3, device=device) * 0.3 + torch.tensor([0.0, 0.0, 2.0], device=device)
-
-    def fn(uv, z, pts):
-        a = densify_uv(uv, z, (9, 11), sectors=8)
-        b = densify(pts, K, (9, 11))
-        return a.depth, a.distance, b.depth
-
-    eager = fn(uv, z, pts)
-    for dynamic in (False, True):
-        out = torch.compile(fn, fullgraph=True, backend="aot_eager", dynamic=dynamic)(uv, z, pts)
-        assert all(torch.equal(a, b) for a, b in zip(out, eager))
-    uv2, z2 = _cloud(3, 25, 9, 11, device=device, seed=9)
-    pts2 = pts[:1, :30]
-    out = torch.compile(fn, fullgraph=True, backend="aot_eager", dynamic=True)(uv2, z2, pts2)
-    assert all(torch.equal(a, b) for a, b in zip(out, fn(uv2, z2, pts2)))
-
-
 # ---- errors ----------------------------------------------------------------------------------------------------------
 def _uz(B=1, N=5):
     return torch.rand(B, N, 2), torch.rand(B, N) + 1
 
 
-DENSIFY_ERRORS = [
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError,
-     r"uv must be \[B, N, 2\], got \[1, 5, 3\]"),
-    (lambda: (torch.rand(5, 2), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError, r"uv must be \[B, N, 2\]"),
-    (lambda: (torch.zeros(1, 5, 2, dtype=torch.int64), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError,
-     "uv must be float16, bfloat16, float32 or float64, got (Long|torch.int64)"),
-    (lambda: (_uz()[0], torch.rand(1, 4), None, 4, 4, 4, 2.0), RuntimeError,
-     r"depth must be \[B, N\] = \[1, 5\] like uv, got \[1, 4\]"),
-    (lambda: (_uz()[0], torch.rand(1, 5).double(), None, 4, 4, 4, 2.0), RuntimeError,
-     "uv and depth must have the same dtype, got (Float|torch.float32) and (Double|torch.float64)"),
-    (lambda: (*_uz(), torch.tensor([5], dtype=torch.int32), 4, 4, 4, 2.0), RuntimeError,
-     "lengths must be int64, got (Int|torch.int32)"),
-    (lambda: (*_uz(), torch.tensor([5, 5]), 4, 4, 4, 2.0), RuntimeError, r"lengths must be \[B\] = \[1\], got \[2\]"),
-    (lambda: (*_uz(), None, 0, 4, 4, 2.0), ValueError, r"image_size \(H, W\) must be positive, got \(0, 4\)"),
-    (lambda: (*_uz(), None, 4, -1, 4, 2.0), ValueError, r"image_size \(H, W\) must be positive, got \(4, -1\)"),
-    (lambda: (*_uz(), None, 4, 4, 3, 2.0), ValueError, "sectors must be 1, 4 or 8, got 3"),
-    (lambda: (*_uz(), None, 4, 4, 4, -1.0), ValueError, "power must be a finite number >= 0, got -1"),
-    (lambda: (*_uz(), None, 4, 4, 4, float("nan")), ValueError, "power must be a finite number >= 0, got nan"),
-    (lambda: (*_uz(), torch.tensor([6]), 4, 4, 4, 2.0), ValueError,
-     r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[6, 6\]"),
-    (lambda: (*_uz(), torch.tensor([-1]), 4, 4, 4, 2.0), ValueError,
-     r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[-1, -1\]"),
+DENSIFY_ERRORS = [  # the raw op's arguments (uv, depth, lengths, H, W, sectors, power), the error, its message
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError,
+              r"uv must be \[B, N, 2\], got \[1, 5, 3\]"),
+    ErrorCase(lambda: (torch.rand(5, 2), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError,
+              r"uv must be \[B, N, 2\]"),
+    ErrorCase(lambda: (torch.zeros(1, 5, 2, dtype=torch.int64), torch.rand(1, 5), None, 4, 4, 4, 2.0), RuntimeError,
+              "uv must be float16, bfloat16, float32 or float64, got (Long|torch.int64)"),
+    ErrorCase(lambda: (_uz()[0], torch.rand(1, 4), None, 4, 4, 4, 2.0), RuntimeError,
+              r"depth must be \[B, N\] = \[1, 5\] like uv, got \[1, 4\]"),
+    ErrorCase(lambda: (_uz()[0], torch.rand(1, 5).double(), None, 4, 4, 4, 2.0), RuntimeError,
+              "uv and depth must have the same dtype, got (Float|torch.float32) and (Double|torch.float64)"),
+    ErrorCase(lambda: (*_uz(), torch.tensor([5], dtype=torch.int32), 4, 4, 4, 2.0), RuntimeError,
+              "lengths must be int64, got (Int|torch.int32)"),
+    ErrorCase(lambda: (*_uz(), torch.tensor([5, 5]), 4, 4, 4, 2.0), RuntimeError,
+              r"lengths must be \[B\] = \[1\], got \[2\]"),
+    ErrorCase(lambda: (*_uz(), None, 0, 4, 4, 2.0), ValueError, r"image_size \(H, W\) must be positive, got \(0, 4\)"),
+    ErrorCase(lambda: (*_uz(), None, 4, -1, 4, 2.0), ValueError,
+              r"image_size \(H, W\) must be positive, got \(4, -1\)"),
+    ErrorCase(lambda: (*_uz(), None, 4, 4, 3, 2.0), ValueError, "sectors must be 1, 4 or 8, got 3"),
+    ErrorCase(lambda: (*_uz(), None, 4, 4, 4, -1.0), ValueError, "power must be a finite number >= 0, got -1"),
+    ErrorCase(lambda: (*_uz(), None, 4, 4, 4, float("nan")), ValueError,
+              "power must be a finite number >= 0, got nan"),
+    ErrorCase(lambda: (*_uz(), torch.tensor([6]), 4, 4, 4, 2.0), ValueError,
+              r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[6, 6\]", reads_values=True),
+    ErrorCase(lambda: (*_uz(), torch.tensor([-1]), 4, 4, 4, 2.0), ValueError,
+              r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[-1, -1\]", reads_values=True),
 ]
-
-
-@pytest.mark.parametrize("case,exc,msg", DENSIFY_ERRORS)
-def test_densify_errors(case, exc, msg):
-    uv, z, L, H, W, sectors, power = case()
-    with pytest.raises(exc, match="pointfusion::densify: .*" + msg):
-        DENSIFY(uv, z, L, H, W, sectors, power)
-    with pytest.raises(exc, match="pointfusion::densify: .*" + msg):
-        densify_uv(uv, z, (H, W), lengths=L, sectors=sectors, power=power)
-
-
-@pytest.mark.parametrize("case,exc,msg", [c for c in DENSIFY_ERRORS if "lie in" not in c[2]])
-def test_densify_fake_kernel_errors(case, exc, msg):
-    # the fake kernel (torch.compile / meta) raises the same errors as the C++ checks
-    from torch._subclasses.fake_tensor import FakeTensorMode
-
-    args = case()
-    with FakeTensorMode() as mode:
-        fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
-        with pytest.raises(exc, match="pointfusion::densify: .*" + msg):
-            DENSIFY(*fake)
 
 
 def test_densify_wrapper_errors():
@@ -348,11 +262,38 @@ def test_densify_wrapper_errors():
         densify(torch.rand(1, 5, 3), torch.zeros(3, 3), (4, 4))
 
 
-# ---- CUDA ------------------------------------------------------------------------------------------------------------
-@CUDA_SKIP
-@pytest.mark.cuda
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_densify_cpu_cuda_parity(dtype):
+# ---- the shared op tester (tests/op_tester.py) ------------------------------------------------------------------------
+def _samples(device, dtype, sectors):
+    # every power on clouds of every shape (1 x 1 images, single rows and columns, points outside the image,
+    # non-finite and non-positive points), and random lengths
+    cases = [(2, 60, 17, 23), (1, 5, 1, 1), (1, 7, 1, 19), (2, 9, 21, 1), (3, 200, 12, 40), (1, 1, 6, 6)]
+    for k, (B, N, H, W) in enumerate(cases):
+        uv, z = _cloud(B, N, H, W, dtype, device, seed=k)
+        lengths = torch.randint(0, N + 1, (B,), generator=torch.Generator().manual_seed(k)).to(device)
+        for power in (2.0, 1.0, 0.0, 3.5, 12.0):
+            yield Sample((uv, z, (H, W)), dict(lengths=None, sectors=sectors, power=power))
+        yield Sample((uv, z, (H, W)), dict(lengths=lengths, sectors=sectors, power=2.0))
+
+
+def _compare(out, ref, sample):
+    uv, (H, W) = sample.args[0], sample.args[2]
+    B = uv.shape[0]
+    assert isinstance(out, Densified)
+    assert out.depth.shape == (B, 1, H, W) and out.distance.shape == (B, 1, H, W)
+    assert out.depth.dtype == uv.dtype and out.distance.dtype == uv.dtype
+    tol = 1e-12 if uv.dtype == torch.float64 else 2e-6
+    # the distance is that of the same nearest point: correctly rounded in both (at most an ulp apart on CUDA)
+    torch.testing.assert_close(out.distance.cpu(), ref[1], rtol=tol, atol=0)
+    torch.testing.assert_close(out.depth.cpu(), ref[0], rtol=tol * 5, atol=tol)
+
+
+def _assert_matches_reference(uv, z, H, W, lengths=None, sectors=4, power=2.0):
+    s = Sample((uv, z, (H, W)), dict(lengths=lengths, sectors=sectors, power=power))
+    cpu = s.to("cpu")
+    _compare(densify_uv(*s.args, **s.kwargs), reference.densify(*cpu.args, **cpu.kwargs), s)
+
+
+def _parity_samples(dtype):
     # the same grid and search on both backends: the same point per sector, so identical distances and (up to the
     # rounding of pow and of the weighted sum) identical depths, at every size and point count
     for k, (B, N, H, W) in enumerate([(1, 500, 228, 304), (32, 200, 57, 76), (2, 20000, 114, 152),
@@ -361,16 +302,57 @@ def test_densify_cpu_cuda_parity(dtype):
         L = torch.randint(0, N + 1, (B,), generator=torch.Generator().manual_seed(k))
         for sectors in (1, 4, 8):
             for lengths in (None, L):
-                cpu = densify_uv(uv, z, (H, W), lengths=lengths, sectors=sectors)
-                gpu = densify_uv(uv.cuda(), z.cuda(), (H, W), lengths=None if lengths is None else lengths.cuda(),
-                                 sectors=sectors)
-                assert torch.equal(gpu.distance.cpu(), cpu.distance)
-                tol = 1e-12 if dtype == torch.float64 else 2e-6
-                torch.testing.assert_close(gpu.depth.cpu(), cpu.depth, rtol=tol, atol=tol)
-        gpu = densify_uv(uv.cuda(), z.cuda(), (H, W), power=3.0)
-        torch.testing.assert_close(gpu.depth.cpu(), densify_uv(uv, z, (H, W), power=3.0).depth, rtol=1e-5, atol=1e-6)
+                yield Sample((uv, z, (H, W)), dict(lengths=lengths, sectors=sectors))
+        yield Sample((uv, z, (H, W)), dict(power=3.0))
 
 
+def _parity_compare(gpu, cpu, sample):
+    if "power" in sample.kwargs:  # pow rounds differently on the two backends
+        torch.testing.assert_close(gpu.depth.cpu(), cpu.depth, rtol=1e-5, atol=1e-6)
+        return
+    assert torch.equal(gpu.distance.cpu(), cpu.distance)
+    tol = 1e-12 if cpu.depth.dtype == torch.float64 else 2e-6
+    torch.testing.assert_close(gpu.depth.cpu(), cpu.depth, rtol=tol, atol=tol)
+
+
+def _opcheck_samples(device):
+    uv, z = _cloud(2, 40, 9, 11, device=device)
+    L = torch.tensor([40, 17], device=device)
+    return [(uv, z, L, 9, 11, 4, 2.0), (uv, z, None, 9, 11, 8, 1.0), (uv.double(), z.double(), None, 3, 5, 1, 2.0)]
+
+
+def _compile_case(device):
+    uv, z = _cloud(2, 40, 9, 11, device=device)
+    K = torch.tensor([[10.0, 0, 5], [0, 10.0, 4], [0, 0, 1]], device=device)
+    pts = torch.randn(2, 50, 3, device=device) * 0.3 + torch.tensor([0.0, 0.0, 2.0], device=device)
+
+    def fn(uv, z, pts):
+        a = densify_uv(uv, z, (9, 11), sectors=8)
+        b = densify(pts, K, (9, 11))
+        return a.depth, a.distance, b.depth
+
+    uv2, z2 = _cloud(3, 25, 9, 11, device=device, seed=9)
+    return fn, [(uv, z, pts), (uv2, z2, pts[:1, :30])]
+
+
+def _no_grad_samples(device):
+    uv, z = _cloud(1, 20, 6, 7, device=device)
+    return [Sample((uv, z, (6, 7)))]
+
+
+class TestDensifyOp(OpTester):
+    spec = OpSpec(
+        name="densify", call=densify_uv, reference=reference.densify, samples=_samples, compare=_compare,
+        variants=[dict(sectors=1), dict(sectors=4), dict(sectors=8)],
+        grad_samples=_no_grad_samples,  # densify has no gradient: the tester checks that no output requires grad
+        opcheck_samples=_opcheck_samples, compile=_compile_case,
+        parity_samples=_parity_samples, parity_compare=_parity_compare,
+        errors=DENSIFY_ERRORS,
+        error_call=lambda uv, z, L, H, W, sectors, power: densify_uv(uv, z, (H, W), lengths=L, sectors=sectors,
+                                                                     power=power))
+
+
+# ---- CUDA ------------------------------------------------------------------------------------------------------------
 @CUDA_SKIP
 @pytest.mark.cuda
 def test_densify_cuda_errors_validation_and_determinism():

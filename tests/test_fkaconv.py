@@ -47,7 +47,7 @@ def trainable(module):
 
 
 def test_fkaconv_kernels_registered():
-    # house_style §4.6: a missing kernel must never pass its tests through a fallback.
+    # a missing kernel must never pass its tests through the fallback (docs/conventions.md, reference fallback).
     for op in OPS:
         assert torch._C._dispatch_has_kernel_for_dispatch_key(f"pointfusion::{op}", "CPU"), op
         assert torch._C._dispatch_has_kernel_for_dispatch_key(f"pointfusion::{op}", "Meta"), op

@@ -1,4 +1,6 @@
-"""pointfusion.ops.knn: reference and scipy oracle, gradients, opcheck, compile, parity, errors, properties."""
+"""pointfusion.ops.knn: the shared op tester (tests/op_tester.py: registered kernels, values and gradients against
+the reference, gradcheck, opcheck, compile, every error message and its fake-kernel twin), then the scipy oracle,
+ties and invalid points, low precision, determinism, the module, the fallback switch, CUDA errors and parity."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,13 +12,10 @@ from pointfusion import reference
 from pointfusion.ops import knn
 
 from conftest import CUDA_SKIP
+from op_tester import ErrorCase, OpSpec, OpTester, Sample
 from samples import ragged_clouds, sample_inputs_knn
 
 OP = torch.ops.pointfusion.knn.default
-
-
-def _call(q, p, ql, pl, k):
-    return knn(q, p, k, queries_lengths=ql, points_lengths=pl)
 
 
 def assert_knn_equal(dist, idx, ref_dist, ref_idx, *, rtol=1e-5, atol=1e-6):
@@ -30,27 +29,6 @@ def assert_knn_equal(dist, idx, ref_dist, ref_idx, *, rtol=1e-5, atol=1e-6):
         b = ref_idx[diff_rows].sort(-1).values
         # a swap is only legal between near-equal distances: the last kept distance may tie with a dropped one
         assert torch.equal(a, b) or torch.allclose(dist[diff_rows], ref_dist[diff_rows], rtol=rtol, atol=atol)
-
-
-def test_knn_kernel_registered():
-    # house_style §4.6: a missing kernel must never pass its tests through a fallback.
-    assert torch._C._dispatch_has_kernel_for_dispatch_key("pointfusion::knn", "CPU")
-    assert torch._C._dispatch_has_kernel_for_dispatch_key("pointfusion::knn", "Autograd")
-    if torch.cuda.is_available():
-        assert torch._C._dispatch_has_kernel_for_dispatch_key("pointfusion::knn", "CUDA")
-    assert not pointfusion._config.reference_requested()
-
-
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_knn_matches_reference(device, dtype):
-    for q, p, ql, pl, k in sample_inputs_knn(device, dtype):
-        dist, idx = _call(q, p, ql, pl, k)
-        ref_dist, ref_idx = reference.knn(q, p, k, queries_lengths=ql, points_lengths=pl)
-        assert dist.shape == idx.shape == (q.shape[0], q.shape[1], k)
-        assert dist.dtype == dtype and idx.dtype == torch.int64
-        # exact ties in these samples come from duplicated points, which both sides order by index
-        assert torch.equal(idx, ref_idx), (k, q.shape, p.shape)
-        torch.testing.assert_close(dist, ref_dist)
 
 
 def test_knn_matches_scipy_ckdtree():
@@ -131,54 +109,7 @@ def test_knn_deterministic(device):
     assert torch.equal(a.idx, b.idx) and torch.equal(a.dist, b.dist)
 
 
-# ---- gradients ------------------------------------------------------------------------------------------------
-def test_knn_gradcheck():
-    g = torch.Generator().manual_seed(3)
-    q = torch.rand(2, 6, 3, dtype=torch.float64, generator=g, requires_grad=True)
-    p = torch.rand(2, 9, 3, dtype=torch.float64, generator=g, requires_grad=True)
-    pl = torch.tensor([9, 4])
-
-    def f(q, p):
-        dist, _ = knn(q, p, 5, points_lengths=pl)
-        return torch.where(torch.isinf(dist), 0.0, dist)  # missing neighbours carry no gradient
-
-    assert torch.autograd.gradcheck(f, (q, p))
-    assert torch.autograd.gradgradcheck(f, (q, p))
-
-
-def test_knn_grad_matches_reference():
-    for q, p, ql, pl, k in sample_inputs_knn("cpu", torch.float32, requires_grad=True):
-        dist, _ = _call(q, p, ql, pl, k)
-        ref, _ = reference.knn(q, p, k, queries_lengths=ql, points_lengths=pl)
-        w = torch.rand_like(dist)
-        inputs = (q,) if p is q else (q, p)
-        got = torch.autograd.grad(torch.where(torch.isinf(dist), 0, dist * w).sum(), inputs)
-        want = torch.autograd.grad(torch.where(torch.isinf(ref), 0, ref * w).sum(), inputs)
-        for a, b in zip(got, want):
-            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-
-
-# ---- torch.library / compile --------------------------------------------------------------------------------
-@pytest.mark.parametrize("requires_grad", [False, True])
-def test_knn_opcheck(device, requires_grad):
-    for q, p, ql, pl, k in sample_inputs_knn(device, torch.float32, requires_grad=requires_grad)[:5]:
-        torch.library.opcheck(OP, (q, p, ql, pl, k))
-
-
-def test_knn_compile_fullgraph():
-    q, l = ragged_clouds(2, 64, min_len=10)
-    eager = knn(q, q, 8, queries_lengths=l, points_lengths=l)
-    for dynamic in (False, True):
-        fn = torch.compile(lambda a, b: knn(a, a, 8, queries_lengths=b, points_lengths=b), fullgraph=True,
-                           backend="aot_eager", dynamic=dynamic)
-        out = fn(q, l)
-        assert torch.equal(out.idx, eager.idx) and torch.equal(out.dist, eager.dist)
-    # a second shape through the dynamic graph
-    q2, l2 = ragged_clouds(3, 50, min_len=10)
-    out2 = fn(q2, l2)
-    assert torch.equal(out2.idx, knn(q2, q2, 8, queries_lengths=l2, points_lengths=l2).idx)
-
-
+# ---- torch.compile with Inductor (the tester compiles with aot_eager) ---------------------------------------
 def test_knn_compile_inductor_smoke():
     q = torch.rand(2, 32, 3, requires_grad=True)
     try:
@@ -215,47 +146,79 @@ def test_knn_reference_fallback_switch():
 
 
 # ---- errors ---------------------------------------------------------------------------------------------------
-ERROR_CASES = [
-    (lambda: (torch.rand(5, 3), torch.rand(1, 5, 3), None, None, 2), RuntimeError, r"queries must be \[B, M, D\]"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(5, 3), None, None, 2), RuntimeError, r"points must be \[B, N, D\]"),
-    (lambda: (torch.rand(2, 5, 3), torch.rand(1, 5, 3), None, None, 2), RuntimeError, "same batch size B, got 2 and 1"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 2), None, None, 2), RuntimeError, "same point dimension D, got 3 and 2"),
-    (lambda: (torch.rand(1, 5, 0), torch.rand(1, 5, 0), None, None, 2), RuntimeError, "D must be >= 1, got 0"),
-    (lambda: (torch.ones(1, 5, 3, dtype=torch.int32), torch.ones(1, 5, 3, dtype=torch.int32), None, None, 2),
-     RuntimeError, "queries must be a floating-point tensor"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3).double(), None, None, 2), RuntimeError, "same dtype"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), None, None, 0), ValueError, "k must be > 0, got 0"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), None, None, -3), ValueError, "k must be > 0, got -3"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), torch.tensor([5], dtype=torch.int32), None, 2),
-     RuntimeError, "queries_lengths must be int64"),
-    (lambda: (torch.rand(2, 5, 3), torch.rand(2, 5, 3), None, torch.tensor([5]), 2), RuntimeError,
-     r"points_lengths must be \[B\] = \[2\], got \[1\]"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), None, torch.tensor([6]), 2), ValueError,
-     r"points_lengths must lie in \[0, N\] = \[0, 5\], got values in \[6, 6\]"),
-    (lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), torch.tensor([-1]), None, 2), ValueError,
-     r"queries_lengths must lie in \[0, M\] = \[0, 5\], got values in \[-1, -1\]"),
+ERROR_CASES = [  # the raw op's arguments (queries, points, queries_lengths, points_lengths, k), the error, its message
+    ErrorCase(lambda: (torch.rand(5, 3), torch.rand(1, 5, 3), None, None, 2), RuntimeError,
+              r"queries must be \[B, M, D\]"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(5, 3), None, None, 2), RuntimeError,
+              r"points must be \[B, N, D\]"),
+    ErrorCase(lambda: (torch.rand(2, 5, 3), torch.rand(1, 5, 3), None, None, 2), RuntimeError,
+              "same batch size B, got 2 and 1"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 2), None, None, 2), RuntimeError,
+              "same point dimension D, got 3 and 2"),
+    ErrorCase(lambda: (torch.rand(1, 5, 0), torch.rand(1, 5, 0), None, None, 2), RuntimeError,
+              "D must be >= 1, got 0"),
+    ErrorCase(lambda: (torch.ones(1, 5, 3, dtype=torch.int32), torch.ones(1, 5, 3, dtype=torch.int32), None, None,
+                       2), RuntimeError, "queries must be a floating-point tensor"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3).double(), None, None, 2), RuntimeError, "same dtype"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), None, None, 0), ValueError, "k must be > 0, got 0"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), None, None, -3), ValueError,
+              "k must be > 0, got -3"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), torch.tensor([5], dtype=torch.int32), None, 2),
+              RuntimeError, "queries_lengths must be int64"),
+    ErrorCase(lambda: (torch.rand(2, 5, 3), torch.rand(2, 5, 3), None, torch.tensor([5]), 2), RuntimeError,
+              r"points_lengths must be \[B\] = \[2\], got \[1\]"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), None, torch.tensor([6]), 2), ValueError,
+              r"points_lengths must lie in \[0, N\] = \[0, 5\], got values in \[6, 6\]", reads_values=True),
+    ErrorCase(lambda: (torch.rand(1, 5, 3), torch.rand(1, 5, 3), torch.tensor([-1]), None, 2), ValueError,
+              r"queries_lengths must lie in \[0, M\] = \[0, 5\], got values in \[-1, -1\]", reads_values=True),
 ]
 
 
-@pytest.mark.parametrize("case,exc,msg", ERROR_CASES)
-def test_knn_errors(case, exc, msg):
-    args = case()
-    with pytest.raises(exc, match="pointfusion::knn: .*" + msg):
-        OP(*args)
-    with pytest.raises(exc, match="pointfusion::knn: .*" + msg):
-        knn(args[0], args[1], args[4], queries_lengths=args[2], points_lengths=args[3])
+# ---- the shared op tester (tests/op_tester.py) ------------------------------------------------------------------------
+def _sample(q, p, ql, pl, k):
+    return Sample((q, p, k), dict(queries_lengths=ql, points_lengths=pl))
 
 
-@pytest.mark.parametrize("case,exc,msg", [c for c in ERROR_CASES if "lie in" not in c[2]])
-def test_knn_fake_kernel_errors(case, exc, msg):
-    # the fake kernel (torch.compile / meta) raises the same errors as the C++ checks
-    from torch._subclasses.fake_tensor import FakeTensorMode
+def _compare(out, ref, sample):
+    q, k = sample.args[0], sample.args[2]
+    dist, idx = out
+    ref_dist, ref_idx = ref
+    assert dist.shape == idx.shape == (q.shape[0], q.shape[1], k)
+    assert dist.dtype == q.dtype and idx.dtype == torch.int64
+    # exact ties in these samples come from duplicated points, which both sides order by index
+    assert torch.equal(idx.cpu(), ref_idx), (k, q.shape, sample.args[1].shape)
+    torch.testing.assert_close(dist.cpu(), ref_dist)
 
-    args = case()
-    with FakeTensorMode() as mode:
-        fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
-        with pytest.raises(exc, match="pointfusion::knn: .*" + msg):
-            OP(*fake)
+
+def _gradcheck_samples(device):
+    g = torch.Generator().manual_seed(3)
+    q = torch.rand(2, 6, 3, dtype=torch.float64, generator=g)
+    p = torch.rand(2, 9, 3, dtype=torch.float64, generator=g)
+    return [Sample((q, p, 5), dict(points_lengths=torch.tensor([9, 4])))]
+
+
+def _compile_case(device):
+    q, l = ragged_clouds(2, 64, min_len=10)
+    q2, l2 = ragged_clouds(3, 50, min_len=10)   # a second shape through the dynamic graph
+    return (lambda a, b: knn(a, a, 8, queries_lengths=b, points_lengths=b)), [(q.to(device), l.to(device)),
+                                                                               (q2.to(device), l2.to(device))]
+
+
+class TestKnnOp(OpTester):
+    spec = OpSpec(
+        name="knn", call=knn, reference=reference.knn, compare=_compare,
+        samples=lambda device, dtype: [_sample(*c) for c in sample_inputs_knn(device, dtype)],
+        grad_args=(0, 1),
+        # the gradients against the reference's, float32 (missing neighbours, +inf, carry no gradient)
+        grad_samples=lambda device: [_sample(*c) for c in sample_inputs_knn(device, torch.float32,
+                                                                             requires_grad=True)],
+        grad_of=lambda out: [torch.where(torch.isinf(out[0]), 0.0, out[0])], grad_tol=dict(rtol=1e-5, atol=1e-5),
+        gradcheck_samples=_gradcheck_samples, gradgradcheck=True,
+        opcheck_samples=lambda device: [c for rg in (False, True)
+                                        for c in sample_inputs_knn(device, torch.float32, requires_grad=rg)[:5]],
+        compile=_compile_case,
+        errors=ERROR_CASES,
+        error_call=lambda q, p, ql, pl, k: knn(q, p, k, queries_lengths=ql, points_lengths=pl))
 
 
 @CUDA_SKIP

@@ -26,7 +26,7 @@ def _project(p, K, E, L, H, W):
 
 @pytest.mark.parametrize("op", ["project_points", "sparse_depth"])
 def test_projection_kernels_registered(op):
-    # house_style §4.6: a missing kernel must never pass its tests through a fallback.
+    # a missing kernel must never pass its tests through the fallback (docs/conventions.md, reference fallback).
     name = f"pointfusion::{op}"
     assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CPU")
     assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "Autograd")

@@ -22,7 +22,7 @@ REDUCES = ["sum", "mean", "max"]
 @pytest.mark.parametrize("op", ["scatter_to_image", "_scatter_to_image_backward", "gather_from_image",
                                 "_gather_from_image_backward"])
 def test_scatter_kernels_registered(op):
-    # house_style §4.6: a missing kernel must never pass its tests through a fallback.
+    # a missing kernel must never pass its tests through the fallback (docs/conventions.md, reference fallback).
     name = f"pointfusion::{op}"
     assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CPU")
     assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "Autograd")
