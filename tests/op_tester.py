@@ -21,6 +21,7 @@ and pytest collects these checks from it (each skips where the spec gives it not
   wrapper, and of the fake kernel (its twin under FakeTensorMode; cases that read values are left to the C++).
 
 The op-specific tests (hand-computed values, ties, edge cases, properties) stay as plain functions next to it.
+An op whose value tests are its own subclasses :class:`OpErrorTester` instead: registration and error messages.
 """
 from __future__ import annotations
 
@@ -111,9 +112,9 @@ class OpSpec:
     """
 
     name: str
-    call: Callable
-    reference: Callable
-    samples: Callable[..., Iterable[Sample]]
+    call: Optional[Callable] = None
+    reference: Optional[Callable] = None
+    samples: Optional[Callable[..., Iterable[Sample]]] = None
     variants: Sequence[dict] = ({},)
     dtypes: Sequence[torch.dtype] = (torch.float32, torch.float64)
     compare: Callable[[Any, Any, Sample], None] = default_compare
@@ -140,8 +141,9 @@ class OpSpec:
         return f"pointfusion::{self.name}: .*"
 
 
-class OpTester:
-    """The shared checks; a test file subclasses it as ``Test<Op>`` with a class attribute ``spec``."""
+class OpErrorTester:
+    """The registration and error-message checks alone, for an op whose value tests are written out in its file
+    (the spec then needs only ``name``, ``errors``, ``error_call`` and ``kernels``)."""
 
     spec: OpSpec
 
@@ -167,6 +169,31 @@ class OpTester:
             assert torch._C._dispatch_has_kernel_for_dispatch_key(f"pointfusion::{spec.name}", key), key
         assert not pointfusion._config.reference_requested()
         assert "CPU" in pointfusion.info()["ops"][spec.name]
+
+    # ---- error messages: the raw op, the wrapper, the fake kernel ----------------------------------------------------
+    def test_errors(self, error_case):
+        spec = self.spec
+        args = error_case.args()
+        with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
+            spec.op(*args)
+        if spec.error_call is not None:
+            with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
+                spec.error_call(*args)
+
+    def test_fake_kernel_errors(self, error_case):
+        # the fake kernel (torch.compile / meta) raises the same errors as the C++ checks
+        from torch._subclasses.fake_tensor import FakeTensorMode
+
+        spec = self.spec
+        args = error_case.args()
+        with FakeTensorMode() as mode:
+            fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
+            with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
+                spec.op(*fake)
+
+
+class OpTester(OpErrorTester):
+    """Every shared check; a test file subclasses it as ``Test<Op>`` with a class attribute ``spec``."""
 
     # ---- values and gradients against the reference --------------------------------------------------------------
     def test_matches_reference(self, device, dtype, variant):
@@ -273,24 +300,3 @@ class OpTester:
             cpu = spec.call(*s.args, **s.kwargs)
             g = s.to("cuda")
             compare(spec.call(*g.args, **g.kwargs), cpu, s)
-
-    # ---- error messages: the raw op, the wrapper, the fake kernel ----------------------------------------------------
-    def test_errors(self, error_case):
-        spec = self.spec
-        args = error_case.args()
-        with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
-            spec.op(*args)
-        if spec.error_call is not None:
-            with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
-                spec.error_call(*args)
-
-    def test_fake_kernel_errors(self, error_case):
-        # the fake kernel (torch.compile / meta) raises the same errors as the C++ checks
-        from torch._subclasses.fake_tensor import FakeTensorMode
-
-        spec = self.spec
-        args = error_case.args()
-        with FakeTensorMode() as mode:
-            fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
-            with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
-                spec.op(*fake)

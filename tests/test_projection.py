@@ -13,6 +13,7 @@ from pointfusion import reference
 from pointfusion.ops import project_points, scale_intrinsics, sparse_depth
 
 from conftest import CUDA_SKIP
+from op_tester import ErrorCase, OpErrorTester, OpSpec
 from samples import camera, rigid, sample_inputs_project_points, sample_inputs_sparse_depth, scene_points
 
 PROJECT = torch.ops.pointfusion.project_points.default
@@ -22,17 +23,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _project(p, K, E, L, H, W):
     return project_points(p, K, (H, W), lengths=L, extrinsics=E)
-
-
-@pytest.mark.parametrize("op", ["project_points", "sparse_depth"])
-def test_projection_kernels_registered(op):
-    # a missing kernel must never pass its tests through the fallback (docs/conventions.md, reference fallback).
-    name = f"pointfusion::{op}"
-    assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CPU")
-    assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "Autograd")
-    if torch.cuda.is_available():
-        assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CUDA")
-    assert not pointfusion._config.reference_requested()
 
 
 # ---- project_points ----------------------------------------------------------------------------------------------
@@ -314,81 +304,66 @@ def _pk(B=1, N=5, dtype=torch.float32):
 
 
 PROJECT_ERRORS = [
-    (lambda: (torch.rand(1, 5, 2), camera(4, 4), None, None, 4, 4), RuntimeError, r"points must be \[B, N, 3\]"),
-    (lambda: (torch.rand(5, 3), camera(4, 4), None, None, 4, 4), RuntimeError, r"points must be \[B, N, 3\]"),
-    (lambda: (torch.rand(1, 5, 3).half(), camera(4, 4).half(), None, None, 4, 4), RuntimeError,
-     "points must be float32 or float64"),
-    (lambda: (_pk()[0], torch.eye(4), None, None, 4, 4), RuntimeError,
-     r"intrinsics must be \[3, 3\] or \[B, 3, 3\] with B = 1, got \[4, 4\]"),
-    (lambda: (_pk(2)[0], torch.eye(3).expand(3, 3, 3), None, None, 4, 4), RuntimeError,
-     r"intrinsics must be \[3, 3\] or \[B, 3, 3\] with B = 2, got \[3, 3, 3\]"),
-    (lambda: (_pk()[0], _pk()[1].double(), None, None, 4, 4), RuntimeError,
-     "points and intrinsics must have the same dtype"),
-    (lambda: (*_pk(), torch.eye(3), None, 4, 4), RuntimeError, r"extrinsics must be \[4, 4\] or \[B, 4, 4\]"),
-    (lambda: (*_pk(), torch.eye(4).double(), None, 4, 4), RuntimeError,
-     "points and extrinsics must have the same dtype"),
-    (lambda: (*_pk(), None, torch.tensor([5], dtype=torch.int32), 4, 4), RuntimeError, "lengths must be int64"),
-    (lambda: (*_pk(2), None, torch.tensor([5]), 4, 4), RuntimeError, r"lengths must be \[B\] = \[2\], got \[1\]"),
-    (lambda: (*_pk(), None, None, 0, 4), ValueError, r"image_size \(H, W\) must be positive, got \(0, 4\)"),
-    (lambda: (*_pk(), None, None, 4, -2), ValueError, r"image_size \(H, W\) must be positive, got \(4, -2\)"),
-    (lambda: (*_pk(), None, torch.tensor([6]), 4, 4), ValueError,
-     r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[6, 6\]"),
-    (lambda: (_pk()[0], torch.zeros(3, 3), None, None, 4, 4), ValueError,
-     "intrinsics must be invertible, got a singular matrix 0"),
-    (lambda: (_pk(2)[0], torch.stack([camera(4, 4), camera(4, 4) * torch.tensor([1.0, 0, 1]).view(3, 1)]), None, None,
-              4, 4), ValueError, "intrinsics must be invertible, got a singular matrix 1"),
-    (lambda: (_pk()[0], camera(4, 4) * float("nan"), None, None, 4, 4), ValueError,
-     "intrinsics must be finite, got a non-finite entry in matrix 0"),
-    (lambda: (*_pk(), torch.eye(4) * float("inf"), None, 4, 4), ValueError, "extrinsics must be finite"),
+    ErrorCase(lambda: (torch.rand(1, 5, 2), camera(4, 4), None, None, 4, 4),
+              RuntimeError, r"points must be \[B, N, 3\]"),
+    ErrorCase(lambda: (torch.rand(5, 3), camera(4, 4), None, None, 4, 4), RuntimeError, r"points must be \[B, N, 3\]"),
+    ErrorCase(lambda: (torch.rand(1, 5, 3).half(), camera(4, 4).half(), None, None, 4, 4), RuntimeError,
+              "points must be float32 or float64"),
+    ErrorCase(lambda: (_pk()[0], torch.eye(4), None, None, 4, 4), RuntimeError,
+              r"intrinsics must be \[3, 3\] or \[B, 3, 3\] with B = 1, got \[4, 4\]"),
+    ErrorCase(lambda: (_pk(2)[0], torch.eye(3).expand(3, 3, 3), None, None, 4, 4), RuntimeError,
+              r"intrinsics must be \[3, 3\] or \[B, 3, 3\] with B = 2, got \[3, 3, 3\]"),
+    ErrorCase(lambda: (_pk()[0], _pk()[1].double(), None, None, 4, 4), RuntimeError,
+              "points and intrinsics must have the same dtype"),
+    ErrorCase(lambda: (*_pk(), torch.eye(3), None, 4, 4), RuntimeError, r"extrinsics must be \[4, 4\] or \[B, 4, 4\]"),
+    ErrorCase(lambda: (*_pk(), torch.eye(4).double(), None, 4, 4), RuntimeError,
+              "points and extrinsics must have the same dtype"),
+    ErrorCase(lambda: (*_pk(), None, torch.tensor([5], dtype=torch.int32), 4, 4),
+              RuntimeError, "lengths must be int64"),
+    ErrorCase(lambda: (*_pk(2), None, torch.tensor([5]), 4, 4),
+              RuntimeError, r"lengths must be \[B\] = \[2\], got \[1\]"),
+    ErrorCase(lambda: (*_pk(), None, None, 0, 4), ValueError, r"image_size \(H, W\) must be positive, got \(0, 4\)"),
+    ErrorCase(lambda: (*_pk(), None, None, 4, -2), ValueError, r"image_size \(H, W\) must be positive, got \(4, -2\)"),
+    ErrorCase(lambda: (*_pk(), None, torch.tensor([6]), 4, 4), ValueError,
+              r"lengths must lie in \[0, N\] = \[0, 5\], got values in \[6, 6\]", reads_values=True),
+    ErrorCase(lambda: (_pk()[0], torch.zeros(3, 3), None, None, 4, 4), ValueError,
+              "intrinsics must be invertible, got a singular matrix 0", reads_values=True),
+    ErrorCase(lambda: (_pk(2)[0], torch.stack([camera(4, 4), camera(4, 4) * torch.tensor([1.0, 0, 1]).view(3, 1)]),
+                       None, None, 4, 4), ValueError, "intrinsics must be invertible, got a singular matrix 1",
+              reads_values=True),
+    ErrorCase(lambda: (_pk()[0], camera(4, 4) * float("nan"), None, None, 4, 4), ValueError,
+              "intrinsics must be finite, got a non-finite entry in matrix 0", reads_values=True),
+    ErrorCase(lambda: (*_pk(), torch.eye(4) * float("inf"), None, 4, 4),
+              ValueError, "extrinsics must be finite", reads_values=True),
 ]
 SPARSE_ERRORS = [
-    (lambda: (torch.zeros(5, dtype=torch.int64), torch.rand(5), 2, 2, "min"), RuntimeError, r"pix must be \[B, N\]"),
-    (lambda: (torch.zeros(1, 5, dtype=torch.int32), torch.rand(1, 5), 2, 2, "min"), RuntimeError, "pix must be int64"),
-    (lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 4), 2, 2, "min"), RuntimeError,
-     r"depth must be \[B, N\] = \[1, 5\] like pix, got \[1, 4\]"),
-    (lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 5).half(), 2, 2, "min"), RuntimeError,
-     "depth must be float32 or float64"),
-    (lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 5), 2, 0, "min"), ValueError,
-     r"image_size \(H, W\) must be positive, got \(2, 0\)"),
-    (lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 5), 2, 2, "max"), ValueError,
-     "reduce must be 'min' or 'mean', got 'max'"),
-    (lambda: (torch.tensor([[0, 4, -1]]), torch.rand(1, 3), 2, 2, "min"), ValueError,
-     r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[-1, 4\]"),
-    (lambda: (torch.tensor([[0, -2]]), torch.rand(1, 2), 2, 2, "mean"), ValueError,
-     r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[-2, 0\]"),
+    ErrorCase(lambda: (torch.zeros(5, dtype=torch.int64), torch.rand(5), 2, 2, "min"),
+              RuntimeError, r"pix must be \[B, N\]"),
+    ErrorCase(lambda: (torch.zeros(1, 5, dtype=torch.int32), torch.rand(1, 5), 2, 2, "min"),
+              RuntimeError, "pix must be int64"),
+    ErrorCase(lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 4), 2, 2, "min"), RuntimeError,
+              r"depth must be \[B, N\] = \[1, 5\] like pix, got \[1, 4\]"),
+    ErrorCase(lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 5).half(), 2, 2, "min"), RuntimeError,
+              "depth must be float32 or float64"),
+    ErrorCase(lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 5), 2, 0, "min"), ValueError,
+              r"image_size \(H, W\) must be positive, got \(2, 0\)"),
+    ErrorCase(lambda: (torch.zeros(1, 5, dtype=torch.int64), torch.rand(1, 5), 2, 2, "max"), ValueError,
+              "reduce must be 'min' or 'mean', got 'max'"),
+    ErrorCase(lambda: (torch.tensor([[0, 4, -1]]), torch.rand(1, 3), 2, 2, "min"), ValueError,
+              r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[-1, 4\]", reads_values=True),
+    ErrorCase(lambda: (torch.tensor([[0, -2]]), torch.rand(1, 2), 2, 2, "mean"), ValueError,
+              r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[-2, 0\]", reads_values=True),
 ]
 
 
-@pytest.mark.parametrize("case,exc,msg", PROJECT_ERRORS)
-def test_project_points_errors(case, exc, msg):
-    args = case()
-    with pytest.raises(exc, match="pointfusion::project_points: .*" + msg):
-        PROJECT(*args)
-    with pytest.raises(exc, match="pointfusion::project_points: .*" + msg):
-        project_points(args[0], args[1], (args[4], args[5]), extrinsics=args[2], lengths=args[3])
+class TestProjectPointsOp(OpErrorTester):  # registered kernels and every error message (tests/op_tester.py)
+    spec = OpSpec(name="project_points", kernels=("CPU", "Meta", "Autograd"), errors=PROJECT_ERRORS,
+                  error_call=lambda p, K, E, L, H, W: project_points(p, K, (H, W), extrinsics=E, lengths=L))
 
 
-@pytest.mark.parametrize("case,exc,msg", SPARSE_ERRORS)
-def test_sparse_depth_errors(case, exc, msg):
-    args = case()
-    with pytest.raises(exc, match="pointfusion::sparse_depth: .*" + msg):
-        SPARSE(*args)
-    with pytest.raises(exc, match="pointfusion::sparse_depth: .*" + msg):
-        sparse_depth(args[0], args[1], (args[2], args[3]), reduce=args[4])
-
-
-@pytest.mark.parametrize("op,case,exc,msg",
-                         [(PROJECT, *c) for c in PROJECT_ERRORS if c[1] is RuntimeError or "image_size" in c[2]]
-                         + [(SPARSE, *c) for c in SPARSE_ERRORS if "lie in" not in c[2]])
-def test_projection_fake_kernel_errors(op, case, exc, msg):
-    # the fake kernels (torch.compile / meta) raise the same errors as the C++ checks
-    from torch._subclasses.fake_tensor import FakeTensorMode
-
-    args = case()
-    with FakeTensorMode() as mode:
-        fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
-        with pytest.raises(exc, match=msg):
-            op(*fake)
+class TestSparseDepthOp(OpErrorTester):
+    spec = OpSpec(name="sparse_depth", kernels=("CPU", "Meta", "Autograd"), errors=SPARSE_ERRORS,
+                  error_call=lambda pix, d, H, W, reduce: sparse_depth(pix, d, (H, W), reduce=reduce))
 
 
 def test_projection_image_size_argument():

@@ -10,6 +10,7 @@ from pointfusion import reference
 from pointfusion.ops import gather_from_image, project_points, scatter_to_image, sparse_depth
 
 from conftest import CUDA_SKIP
+from op_tester import ErrorCase, OpErrorTester, OpSpec
 from samples import camera, collide_pix, sample_inputs_gather, sample_inputs_scatter, scene_points
 
 SCATTER = torch.ops.pointfusion.scatter_to_image.default
@@ -19,9 +20,9 @@ GATHER_BWD = torch.ops.pointfusion._gather_from_image_backward.default
 REDUCES = ["sum", "mean", "max"]
 
 
-@pytest.mark.parametrize("op", ["scatter_to_image", "_scatter_to_image_backward", "gather_from_image",
-                                "_gather_from_image_backward"])
-def test_scatter_kernels_registered(op):
+@pytest.mark.parametrize("op", ["_scatter_to_image_backward", "_gather_from_image_backward"])
+def test_scatter_backward_kernels_registered(op):
+    # the forward ops: TestScatterToImageOp and TestGatherFromImageOp below (tests/op_tester.py)
     # a missing kernel must never pass its tests through the fallback (docs/conventions.md, reference fallback).
     name = f"pointfusion::{op}"
     assert torch._C._dispatch_has_kernel_for_dispatch_key(name, "CPU")
@@ -285,55 +286,47 @@ def _fp(B=1, C=2, N=5):
 
 
 SCATTER_ERRORS = [
-    (lambda: (torch.rand(2, 5), torch.zeros(2, 5, dtype=torch.int64), 2, 2, "sum"), RuntimeError,
-     r"features must be \[B, C, N\], got \[2, 5\]"),
-    (lambda: (torch.ones(1, 2, 5, dtype=torch.int64), _fp()[1], 2, 2, "sum"), RuntimeError,
-     "features must be a floating-point tensor"),
-    (lambda: (_fp()[0], torch.zeros(1, 4, dtype=torch.int64), 2, 2, "sum"), RuntimeError,
-     r"pix must be \[B, N\] = \[1, 5\], got \[1, 4\]"),
-    (lambda: (_fp(2)[0], torch.zeros(1, 5, dtype=torch.int64), 2, 2, "sum"), RuntimeError,
-     r"pix must be \[B, N\] = \[2, 5\], got \[1, 5\]"),
-    (lambda: (_fp()[0], torch.zeros(1, 5, dtype=torch.int32), 2, 2, "sum"), RuntimeError, "pix must be int64"),
-    (lambda: (*_fp(), 0, 2, "sum"), ValueError, r"image_size \(H, W\) must be positive, got \(0, 2\)"),
-    (lambda: (*_fp(), 2, 2, "min"), ValueError, "reduce must be 'sum', 'mean' or 'max', got 'min'"),
-    (lambda: (_fp()[0], torch.tensor([[0, 1, 2, 3, 4]]), 2, 2, "mean"), ValueError,
-     r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[0, 4\]"),
-    (lambda: (_fp()[0], torch.tensor([[0, -3, 2, 3, 1]]), 2, 2, "max"), ValueError,
-     r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[-3, 3\]"),
+    ErrorCase(lambda: (torch.rand(2, 5), torch.zeros(2, 5, dtype=torch.int64), 2, 2, "sum"), RuntimeError,
+              r"features must be \[B, C, N\], got \[2, 5\]"),
+    ErrorCase(lambda: (torch.ones(1, 2, 5, dtype=torch.int64), _fp()[1], 2, 2, "sum"), RuntimeError,
+              "features must be a floating-point tensor"),
+    ErrorCase(lambda: (_fp()[0], torch.zeros(1, 4, dtype=torch.int64), 2, 2, "sum"), RuntimeError,
+              r"pix must be \[B, N\] = \[1, 5\], got \[1, 4\]"),
+    ErrorCase(lambda: (_fp(2)[0], torch.zeros(1, 5, dtype=torch.int64), 2, 2, "sum"), RuntimeError,
+              r"pix must be \[B, N\] = \[2, 5\], got \[1, 5\]"),
+    ErrorCase(lambda: (_fp()[0], torch.zeros(1, 5, dtype=torch.int32), 2, 2, "sum"), RuntimeError, "pix must be int64"),
+    ErrorCase(lambda: (*_fp(), 0, 2, "sum"), ValueError, r"image_size \(H, W\) must be positive, got \(0, 2\)"),
+    ErrorCase(lambda: (*_fp(), 2, 2, "min"), ValueError, "reduce must be 'sum', 'mean' or 'max', got 'min'"),
+    ErrorCase(lambda: (_fp()[0], torch.tensor([[0, 1, 2, 3, 4]]), 2, 2, "mean"), ValueError,
+              r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[0, 4\]", reads_values=True),
+    ErrorCase(lambda: (_fp()[0], torch.tensor([[0, -3, 2, 3, 1]]), 2, 2, "max"), ValueError,
+              r"pix must lie in \[-1, H\*W\) = \[-1, 4\), got values in \[-3, 3\]", reads_values=True),
 ]
 GATHER_ERRORS = [
-    (lambda: (torch.rand(2, 3, 4), torch.zeros(2, 5, dtype=torch.int64)), RuntimeError,
-     r"image must be \[B, C, H, W\], got \[2, 3, 4\]"),
-    (lambda: (torch.ones(1, 2, 3, 4, dtype=torch.int32), torch.zeros(1, 5, dtype=torch.int64)), RuntimeError,
-     "image must be a floating-point tensor"),
-    (lambda: (torch.rand(1, 2, 0, 4), torch.zeros(1, 5, dtype=torch.int64)), RuntimeError,
-     r"image must have H, W > 0, got \[1, 2, 0, 4\]"),
-    (lambda: (torch.rand(2, 2, 3, 4), torch.zeros(1, 5, dtype=torch.int64)), RuntimeError,
-     r"pix must be \[B, N\] with B = 2, got \[1, 5\]"),
-    (lambda: (torch.rand(1, 2, 3, 4), torch.zeros(5, dtype=torch.int64)), RuntimeError,
-     r"pix must be \[B, N\] with B = 1, got \[5\]"),
-    (lambda: (torch.rand(1, 2, 3, 4), torch.zeros(1, 5)), RuntimeError, "pix must be int64"),
-    (lambda: (torch.rand(1, 2, 3, 4), torch.tensor([[0, 12]])), ValueError,
-     r"pix must lie in \[-1, H\*W\) = \[-1, 12\), got values in \[0, 12\]"),
+    ErrorCase(lambda: (torch.rand(2, 3, 4), torch.zeros(2, 5, dtype=torch.int64)), RuntimeError,
+              r"image must be \[B, C, H, W\], got \[2, 3, 4\]"),
+    ErrorCase(lambda: (torch.ones(1, 2, 3, 4, dtype=torch.int32), torch.zeros(1, 5, dtype=torch.int64)), RuntimeError,
+              "image must be a floating-point tensor"),
+    ErrorCase(lambda: (torch.rand(1, 2, 0, 4), torch.zeros(1, 5, dtype=torch.int64)), RuntimeError,
+              r"image must have H, W > 0, got \[1, 2, 0, 4\]"),
+    ErrorCase(lambda: (torch.rand(2, 2, 3, 4), torch.zeros(1, 5, dtype=torch.int64)), RuntimeError,
+              r"pix must be \[B, N\] with B = 2, got \[1, 5\]"),
+    ErrorCase(lambda: (torch.rand(1, 2, 3, 4), torch.zeros(5, dtype=torch.int64)), RuntimeError,
+              r"pix must be \[B, N\] with B = 1, got \[5\]"),
+    ErrorCase(lambda: (torch.rand(1, 2, 3, 4), torch.zeros(1, 5)), RuntimeError, "pix must be int64"),
+    ErrorCase(lambda: (torch.rand(1, 2, 3, 4), torch.tensor([[0, 12]])), ValueError,
+              r"pix must lie in \[-1, H\*W\) = \[-1, 12\), got values in \[0, 12\]", reads_values=True),
 ]
 
 
-@pytest.mark.parametrize("case,exc,msg", SCATTER_ERRORS)
-def test_scatter_errors(case, exc, msg):
-    args = case()
-    with pytest.raises(exc, match="pointfusion::scatter_to_image: .*" + msg):
-        SCATTER(*args)
-    with pytest.raises(exc, match="pointfusion::scatter_to_image: .*" + msg):
-        scatter_to_image(args[0], args[1], (args[2], args[3]), reduce=args[4])
+class TestScatterToImageOp(OpErrorTester):  # registered kernels and every error message (tests/op_tester.py)
+    spec = OpSpec(name="scatter_to_image", kernels=("CPU", "Meta", "Autograd"), errors=SCATTER_ERRORS,
+                  error_call=lambda f, pix, H, W, reduce: scatter_to_image(f, pix, (H, W), reduce=reduce))
 
 
-@pytest.mark.parametrize("case,exc,msg", GATHER_ERRORS)
-def test_gather_errors(case, exc, msg):
-    args = case()
-    with pytest.raises(exc, match="pointfusion::gather_from_image: .*" + msg):
-        GATHER(*args)
-    with pytest.raises(exc, match="pointfusion::gather_from_image: .*" + msg):
-        gather_from_image(*args)
+class TestGatherFromImageOp(OpErrorTester):
+    spec = OpSpec(name="gather_from_image", kernels=("CPU", "Meta", "Autograd"), errors=GATHER_ERRORS,
+                  error_call=gather_from_image)
 
 
 def test_backward_op_errors():
@@ -350,19 +343,6 @@ def test_backward_op_errors():
         GATHER_BWD(f, torch.zeros(1, 3, dtype=torch.int64), 2, 2)
     with pytest.raises(ValueError, match=r"_gather_from_image_backward: image_size \(H, W\) must be positive"):
         GATHER_BWD(f, pix, 0, 2)
-
-
-@pytest.mark.parametrize("op,case,exc,msg", [(SCATTER, *c) for c in SCATTER_ERRORS if "lie in" not in c[2]]
-                         + [(GATHER, *c) for c in GATHER_ERRORS if "lie in" not in c[2]])
-def test_scatter_fake_kernel_errors(op, case, exc, msg):
-    # the fake kernels (torch.compile / meta) raise the same errors as the C++ checks
-    from torch._subclasses.fake_tensor import FakeTensorMode
-
-    args = case()
-    with FakeTensorMode() as mode:
-        fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
-        with pytest.raises(exc, match=msg):
-            op(*fake)
 
 
 @CUDA_SKIP
