@@ -6,7 +6,7 @@ benchmarked in bench_knn.py). Prints a table and writes benchmarks/results/fkaco
     python benchmarks/bench_fkaconv.py --device cuda [--quick] [--out DIR] [--threads T]
     python benchmarks/bench_fkaconv.py --device cuda --count-ops    # ops per call (host overhead), no timing
 
-Floor per row (fkaconv_spec §1.8): max(bytes / bandwidth, FLOPs / FP32 peak, launch), with the forward FLOPs
+Floor per row (docs/fkaconv.md#parameters-and-flops): max(bytes / bandwidth, FLOPs / FP32 peak, launch), with the forward FLOPs
 B M [K (8 S^2 + 2 D S + 18 S + 15) + 2 S Cin (K + Cout)], forward+backward counted as 3x the forward, and the
 bytes of the inputs read and the output written once (x, pos, idx, out; twice that with the backward).
 """
@@ -30,7 +30,7 @@ CASES = [
     ("B32 N=M=2048 K16 32->64", 32, 2048, 2048, 16, 32, 64),
     ("B32 M128/N512 K16 256->256", 32, 512, 128, 16, 256, 256),
     ("B1 N=M=20000 K16 64->64", 1, 20000, 20000, 16, 64, 64),
-    # FKAConv's ModelNet encoder (spec §1.6), batch 16: the input layer and the first ResnetBlock convolutions
+    # FKAConv's ModelNet encoder (docs/fkaconv.md#the-fkaconv-networks), batch 16: the input layer and the first ResnetBlock convolutions
     ("model cv0 B16 N=M=2048 1->64", 16, 2048, 2048, 16, 1, 64),
     ("model blk B16 M512/N2048 32->32", 16, 2048, 512, 16, 32, 32),
     ("model blk B16 M128/N512 64->64", 16, 512, 128, 16, 64, 64),
@@ -64,7 +64,7 @@ def run(device: str, quick: bool, out_dir):
         ours = FKAConv(Cin, Cout, S, neighbors=K).to(device)
         lcp = reference.LCPFKAConv(Cin, Cout, S).to(device)
         lcp.load_state_dict(ours.state_dict())
-        # the reference keeps ~15 S + Cin + 3 D + 3 values per neighbour for its backward (spec §1.8)
+        # the reference keeps ~15 S + Cin + 3 D + 3 values per neighbour for its backward (docs/fkaconv.md#memory)
         ref_bytes = 4.0 * B * M * K * (15 * S + 2 * Cin + 3 * D + 3) + 4.0 * B * M * Cin * S
         for backward in (False, True):
             shape = dict(B=B, N=N, M=M, K=K, S=S, Cin=Cin, Cout=Cout, backward=backward)

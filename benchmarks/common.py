@@ -1,4 +1,4 @@
-"""Benchmark helpers: timing, peak memory, floors, device facts, table and JSON output (house_style §4.9).
+"""Benchmark helpers: timing, peak memory, floors, device facts, table and JSON output (docs/conventions.md#benchmarks).
 
 Every benchmark runs our op, its reference and any installed peer side by side in one process, so the ratios
 in one run are what counts; absolute GPU times are quoted with the card they came from.

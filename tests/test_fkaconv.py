@@ -71,7 +71,7 @@ def test_state_dict_matches_lightconvpoint_and_loads_strict():
         assert torch.equal(ours.state_dict()[k], v) and torch.equal(lcp2.state_dict()[k], v)
     # norm_radius: a buffer (DDP broadcasts it, optimisers never see it) with LightConvPoint's key and shape
     assert "norm_radius" in dict(ours.named_buffers()) and "norm_radius" not in dict(ours.named_parameters())
-    assert sum(p.numel() for p in ours.parameters()) == 1138 + 16 * 8 * 32 + 32  # spec §1.8, + bias
+    assert sum(p.numel() for p in ours.parameters()) == 1138 + 16 * 8 * 32 + 32  # docs/fkaconv.md#parameters-and-flops, + bias
     assert "8, 32, kernel_size=16, neighbors=16, bias=True" in repr(ours)
 
 

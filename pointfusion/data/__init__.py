@@ -1,6 +1,6 @@
 """``pointfusion.data``: file formats, synthetic scenes, sparse point patterns and augmentation.
 
-Conventions (house style §4.4): camera-frame points are [N, 3] (batched: padded [B, N, 3] + ``lengths`` [B]),
+Conventions (docs/data.md#conventions): camera-frame points are [N, 3] (batched: padded [B, N, 3] + ``lengths`` [B]),
 x right, y down, z forward, metres; pixel centres are at integer coordinates, so a point projects to
 ``u = fx X/Z + cx``, ``v = fy Y/Z + cy`` and lands in pixel ``(floor(u + 0.5), floor(v + 0.5))``. Depth maps are
 z (not ray length) in metres with 0 = invalid. Intrinsics are [3, 3] in pixels of the image they belong to.

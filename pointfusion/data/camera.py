@@ -1,4 +1,4 @@
-"""Pinhole camera helpers in the project's pixel convention (house style §4.4).
+"""Pinhole camera helpers in the project's pixel convention (docs/data.md#conventions).
 
 Camera frame: x right, y down, z forward, metres. Pixel centres are at integer coordinates: the centre of the
 top-left pixel is (u, v) = (0, 0). A point (X, Y, Z) projects to ``u = fx X/Z + s Y/Z + cx``, ``v = fy Y/Z + cy``

@@ -1,7 +1,7 @@
 """COLMAP sparse models (``cameras``, ``images``, ``points3D``; text and binary) to per-image camera-frame points.
 
 Conventions (COLMAP ``doc/format.rst``): poses are world -> camera, ``x_cam = R(q) x_world + t`` with a Hamilton
-quaternion ``q = (qw, qx, qy, qz)``; camera axes x right, y down, z forward (the project's, house style §4.4).
+quaternion ``q = (qw, qx, qy, qz)``; camera axes x right, y down, z forward (the project's, docs/data.md#conventions).
 COLMAP puts the centre of the top-left pixel at (0.5, 0.5), the project at (0, 0); :func:`colmap_intrinsics` and
 :func:`colmap_image_points` convert (``cx_ours = cx_colmap - 0.5``, observations ``x_ours = x_colmap - 0.5``), so
 that a point observed in COLMAP pixel ``(floor(x), floor(y))`` projects to that same pixel with the project's

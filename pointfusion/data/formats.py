@@ -4,7 +4,7 @@ and two datasets over them: a generic RGB-D folder and the NYU-v2 "sparse-to-den
 File readers return numpy arrays as stored (RGB uint8 [H, W, 3]; depth float32 [H, W] in metres, 0 = invalid;
 intrinsics float64 [3, 3]). Datasets return torch tensors in the library's layout: ``rgb`` [3, H, W] float32 in
 [0, 1], ``depth`` [1, H, W] float32 metres (0 = invalid), ``intrinsics`` [3, 3] float32 (pixel centres at integer
-coordinates, house style §4.4).
+coordinates, docs/data.md#conventions).
 
 pillow (images) and h5py (NYU) are optional: ``pip install pointfusion[io]``.
 """

@@ -16,7 +16,7 @@ generator).
 
 Shapes: a single depth map ([H, W] or [1, H, W]) gives points [N, 3]; a batch [B, 1, H, W] gives padded points
 [B, N, 3] (zeros after each cloud's length) and ``lengths`` int64 [B]. ``K`` is [3, 3] or [B, 3, 3]. Points are
-back-projected at pixel centres (house style §4.4), so a noise-free point projects exactly onto the pixel it was
+back-projected at pixel centres (docs/data.md#conventions), so a noise-free point projects exactly onto the pixel it was
 sampled from. Randomness comes from ``generator`` (a ``torch.Generator``; on another device than the depth map,
 numbers are drawn there and moved).
 """

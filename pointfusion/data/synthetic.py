@@ -33,7 +33,7 @@ This module holds the public classes; :class:`SyntheticScenes` runs the renderer
 - :mod:`~pointfusion.data.render.sensor`: lens blur, image noise, and the depth sensor's noise and holes.
 
 World frame used internally: x, z horizontal, y up, floor/ground at y = 0, metres. Outputs are in the camera
-frame of house style §4.4 (x right, y down, z forward; pixel centres at integer coordinates).
+frame of docs/data.md#conventions (x right, y down, z forward; pixel centres at integer coordinates).
 """
 from __future__ import annotations
 
