@@ -48,13 +48,12 @@ class PointFusionConfig:
     point_depth_feature: bool = True
     fill_sectors: int = 4
     max_points_3d: int = 4096
-    # Unused. Kept because every saved model_config (the shipped weights' included) lists it and
-    # pointfusion.inference.load_model rejects unknown fields before calling from_dict; remove it with that check.
-    extra: Dict[str, Any] = dataclasses.field(default_factory=dict)
 
     # Fields added with the fill model, and the values that give the paper's network: a saved config without
     # ``prior`` was written before they existed.
     PAPER = {"prior": "none", "guidance": False, "point_depth_feature": False, "max_points_3d": 0}
+    # Fields that older saved configs list and that no longer exist (ignored on load): ``extra`` was never used.
+    RETIRED = ("extra",)
 
     @classmethod
     def paper(cls, **overrides) -> "PointFusionConfig":
@@ -65,7 +64,8 @@ class PointFusionConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "PointFusionConfig":
         """A config from saved fields (lists become tuples); a dict from before the fill model gets the paper's
-        architecture. Unknown keys raise ValueError."""
+        architecture; retired fields (:attr:`RETIRED`) are dropped. Unknown keys raise ValueError."""
+        d = {k: v for k, v in d.items() if k not in cls.RETIRED}
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
