@@ -13,14 +13,9 @@ OUT=${1:?usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON [VARIANTS]}
 MIN=${2:?minutes}
 HOR=${3:?horizon samples}
 VARIANTS=${4:-paper,refine,refine_noguide,refine_nol1}
-cd "$(dirname "$0")/.."
-PY=${PYTHON:-python3}
-export PYTHONUNBUFFERED=1
 L=/tmp/abl
-PHASE=${PHASE:-train}
-[ "$PHASE" = train ] && rm -rf $L
-mkdir -p $L
-step() { echo "== $(date +%T) $*" | tee -a $L/steps.log; }
+# shellcheck source=scripts/gpu_common.sh
+. "$(dirname "$0")/gpu_common.sh"  # cd to the root; PY, PHASE, step, ensure_cuda_build, train_small
 finish() { tar -czf "$OUT/ablation_${PHASE}_logs.tar.gz" -C $L --exclude='*.pt' . ; ls -la "$OUT"; }
 
 declare -A V
@@ -33,10 +28,7 @@ V[refine_lr2]="--set optim.lr=2e-3"
 
 IFS=, read -ra NAMES <<< "$VARIANTS"
 if [ "$PHASE" = train ] || [ "$PHASE" = all ]; then
-if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info()['backends'])" 2> /dev/null; then
-  step build
-  "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; finish; exit 1; }
-fi
+ensure_cuda_build finish
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
 step "densify + model CUDA tests"
 timeout ${TEST_TIMEOUT:-150} "$PY" -m pytest -q -m cuda tests/test_densify.py tests/test_model.py > $L/test_densify.log 2>&1
@@ -54,10 +46,7 @@ for n in "${NAMES[@]}"; do
     --set optim.horizon_samples="$HOR" --set checkpoint.training_state=true ${V[$n]} > $L/$n.train.log 2>&1 &
 done
 if [ -n "${WITH_SMALL:-}" ]; then  # the small model (make demo's) from scratch beside them, same minutes
-  "$PY" -m pointfusion train --config configs/small.toml --output-dir $L/small --max-minutes "$MIN" \
-    --set data.render_device=train --set data.num_workers=0 --set data.image_size=228,304 --set batch_size=32 \
-    --set data.shadows=true --set optim.horizon_samples="$HOR" --set validate=false --set progress=false \
-    --set tensorboard=false --set checkpoint.keep_last=1 > $L/small.train.log 2>&1 &
+  train_small "$MIN" "$HOR"
 fi
 wait
 for n in "${NAMES[@]}" small; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done

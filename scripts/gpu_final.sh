@@ -9,27 +9,16 @@
 # Usage: [PHASE=eval] scripts/gpu_final.sh OUTDIR MINUTES RESUME HORIZON_SAMPLES SCHEDULE_START   (env DATA)
 set -uo pipefail
 OUT=${1:?usage}; MIN=${2:?minutes}; RESUME=${3:?resume checkpoint}; HOR=${4:?horizon}; START=${5:?schedule start}
-cd "$(dirname "$0")/.."
-PY=${PYTHON:-python3}
-export PYTHONUNBUFFERED=1
 L=/tmp/final
-PHASE=${PHASE:-train}
-[ "$PHASE" = train ] && rm -rf $L
-mkdir -p $L
+# shellcheck source=scripts/gpu_common.sh
+. "$(dirname "$0")/gpu_common.sh"  # cd to the root; PY, PHASE, step, ensure_cuda_build, train_small
 S=${DATA:-.gpu_data}
-step() { echo "== $(date +%T) $*" | tee -a $L/steps.log; }
-if ! "$PY" -c "import pointfusion, sys; sys.exit('cuda' not in pointfusion.info()['backends'])" 2> /dev/null; then
-  step build
-  "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; exit 1; }
-fi
+ensure_cuda_build
 if [ "$PHASE" = train ]; then
 step "train: default from $RESUME, small from scratch, $MIN min"
 "$PY" -m pointfusion train --output-dir $L/default --resume "$RESUME" --max-minutes "$MIN" \
   --set optim.horizon_samples="$HOR" --set optim.schedule_start="$START" > $L/default.train.log 2>&1 &
-"$PY" -m pointfusion train --config configs/small.toml --output-dir $L/small --max-minutes "$MIN" \
-  --set data.render_device=train --set data.num_workers=0 --set data.image_size=228,304 --set batch_size=32 \
-  --set data.shadows=true --set optim.horizon_samples="$HOR" --set validate=false --set progress=false \
-  --set tensorboard=false --set checkpoint.keep_last=1 > $L/small.train.log 2>&1 &
+train_small "$MIN" "$HOR"
 wait
 for n in default small; do echo "-- $n"; tail -3 $L/$n.train.log; done
 ck=$(ls -d $L/default/checkpoints/step_* 2> /dev/null | tail -1)
