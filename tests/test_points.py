@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from pointfusion.data import (SyntheticScenes, backproject, collate, depth_to_points, lidar_points, make_intrinsics, pad_points,
-                              pixel_index, points_to_depth, project, sample_points, scale_intrinsics, sfm_points,
+                              pixel_index, points_to_depth, project, resize_intrinsics, sample_points, sfm_points,
                               uniform_points)
 
 
@@ -47,7 +47,7 @@ def test_pixel_convention_integer_centres():
     # the principal point is the centre of pixel (10, 5): the optical axis lands there
     assert pixel_index(project(torch.tensor([[0.0, 0.0, 3.0]]), K)[0]).tolist() == [[10, 5]]
     # resizing by 2 keeps the pixel grid aligned: (cx + 0.5) * s - 0.5
-    assert scale_intrinsics(K, 0.5)[0, 2] == pytest.approx(4.75)
+    assert resize_intrinsics(K, 0.5)[0, 2] == pytest.approx(4.75)
 
 
 def test_depth_to_points_and_back():

@@ -15,7 +15,8 @@ from __future__ import annotations
 from ._common import DataFormatError
 from .augment import Augmentation, color_jitter, hflip, rotate, window_drop
 from .camera import (backproject, crop_intrinsics, decompose_projection, depth_grid_intrinsics, depth_to_points,
-                     make_intrinsics, pixel_index, points_to_depth, project, resample_to_camera, scale_intrinsics)
+                     make_intrinsics, pixel_index, points_to_depth, project, resample_to_camera, resize_intrinsics)
+from .camera import scale_intrinsics  # noqa: F401 - deprecated alias of resize_intrinsics, kept for one release
 from .collate import collate, pad_points
 from .colmap import (CAMERA_MODELS, ColmapCamera, ColmapImage, ColmapModel, ColmapPoints3D, ColmapView,
                      colmap_image_points, colmap_intrinsics, qvec_to_rotmat, read_colmap_model, rotmat_to_qvec,
@@ -35,7 +36,7 @@ __all__ = [
     "DataFormatError",
     # camera / points
     "project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
-    "scale_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera",
+    "resize_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera",
     "uniform_points", "sfm_points", "lidar_points", "sample_points", "draw_points", "PATTERNS", "LIDAR_PRESETS",
     "pad_points", "collate",
     # synthetic

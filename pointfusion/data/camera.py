@@ -19,7 +19,7 @@ from torch import Tensor
 from ._common import DataFormatError, as_numpy
 
 __all__ = ["project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
-           "scale_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera",
+           "resize_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera",
            "decompose_projection"]
 
 ArrayOrTensor = Union[np.ndarray, Tensor]
@@ -182,8 +182,10 @@ def crop_intrinsics(K: ArrayOrTensor, top: float, left: float) -> ArrayOrTensor:
     return K2
 
 
-def scale_intrinsics(K: ArrayOrTensor, sx: float, sy: float = None) -> ArrayOrTensor:
+def resize_intrinsics(K: ArrayOrTensor, sx: float, sy: float = None) -> ArrayOrTensor:
     """Intrinsics after resizing the image by factors (sx, sy) = (W'/W, H'/H).
+
+    (Not :func:`pointfusion.ops.scale_intrinsics`, which takes the two grid sizes and a pooling mode.)
 
     With pixel centres at integers, the resize maps u to ``(u + 0.5) sx - 0.5``, so ``fx' = sx fx``,
     ``cx' = (cx + 0.5) sx - 0.5`` (and the same for y). This is exact for resamplers that align pixel corners
@@ -207,12 +209,22 @@ def scale_intrinsics(K: ArrayOrTensor, sx: float, sy: float = None) -> ArrayOrTe
     return K2
 
 
+def scale_intrinsics(K: ArrayOrTensor, sx: float, sy: float = None) -> ArrayOrTensor:
+    """Deprecated name of :func:`resize_intrinsics` (to be removed in the next release)."""
+    import warnings
+
+    warnings.warn("pointfusion.data.scale_intrinsics(K, sx, sy) is deprecated: use pointfusion.data."
+                  "resize_intrinsics(K, sx, sy) (pointfusion.ops.scale_intrinsics is the size-based op, unchanged)",
+                  DeprecationWarning, stacklevel=2)
+    return resize_intrinsics(K, sx, sy)
+
+
 def depth_grid_intrinsics(K: ArrayOrTensor, image_hw: Tuple[int, int], depth_hw: Tuple[int, int]) -> ArrayOrTensor:
     """Intrinsics of a depth map that covers the same field of view as the image at another resolution (ARKit:
     256x192 LiDAR depth beside a 1920x1440 image; RealSense, ScanNet similarly): ``K`` scaled by
-    (W_depth / W_image, H_depth / H_image) with :func:`scale_intrinsics`."""
+    (W_depth / W_image, H_depth / H_image) with :func:`resize_intrinsics`."""
     (H, W), (h, w) = image_hw, depth_hw
-    return scale_intrinsics(K, w / W, h / H)
+    return resize_intrinsics(K, w / W, h / H)
 
 
 def resample_to_camera(img: Tensor, K_src: ArrayOrTensor, K_dst: ArrayOrTensor, size: Tuple[int, int]) -> Tensor:
@@ -240,7 +252,7 @@ def resample_to_camera(img: Tensor, K_src: ArrayOrTensor, K_dst: ArrayOrTensor, 
         f = int(shrink)
         H2, W2 = max(1, H // f), max(1, W // f)
         x = F.interpolate(x[None], size=(H2, W2), mode="area")[0]
-        Ks = scale_intrinsics(Ks, W2 / W, H2 / H)
+        Ks = resize_intrinsics(Ks, W2 / W, H2 / H)
         H, W = H2, W2
     v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64),
                           indexing="ij")
