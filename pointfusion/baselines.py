@@ -18,6 +18,9 @@ a baseline has no answer and returns ``None`` (report it as "n/a"). Sample value
 
 Needs scipy (``pip install scipy``, or the ``baselines`` extra), imported when a baseline runs; :func:`densify_fill`
 needs only the compiled ops.
+
+Length: :func:`ipbasic_fill` (~100 lines) is IP-Basic's ``fill_in_fast`` step list (invert, dilate, close, fill,
+blur, re-invert) kept in one function so that it can be read against the original, step by step.
 """
 from __future__ import annotations
 

@@ -227,3 +227,12 @@ def test_pad_points_and_collate():
     assert batch["rgb"].shape == (2, 3, 4, 4) and batch["lengths"].tolist() == [3, 5] and batch["name"] == ["x", "y"]
     with pytest.raises(ValueError, match="different shapes"):
         collate([{"rgb": torch.zeros(3, 4, 4)}, {"rgb": torch.zeros(3, 5, 4)}])
+
+
+def test_old_data_scale_intrinsics_name_warns_and_still_works():
+    import pointfusion.data as data
+
+    K = torch.tensor([[10.0, 0, 4.5], [0, 10.0, 3.5], [0, 0, 1]])
+    with pytest.warns(DeprecationWarning, match="pointfusion.data.resize_intrinsics"):
+        old = data.scale_intrinsics(K, 0.5)
+    torch.testing.assert_close(old, resize_intrinsics(K, 0.5))

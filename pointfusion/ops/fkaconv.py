@@ -24,6 +24,9 @@ the dtype of ``x``.
 
 Determinism: every kernel, forward and backward, CPU and CUDA, is free of floating-point atomics; the
 reductions run in a fixed order (per-chunk partials summed by ATen), so results are reproducible run to run.
+
+Length: :func:`fkaconv` (~130 lines) is kept whole on purpose: it is the decomposition above, steps 1-6 in
+order, and each step's tensors feed the next; split, the steps would pass a dozen tensors between helpers.
 """
 from __future__ import annotations
 

@@ -2,6 +2,9 @@
 
 With every point and entry valid it equals :class:`pointfusion.reference.LCPFKAConv` on the gathered inputs
 (docs/fkaconv.md: the maths and the masking semantics). Letters as in :mod:`pointfusion.reference.lightconvpoint`.
+
+Length: :func:`fkaconv` (~140 lines) is kept whole on purpose: an oracle reads best as one straight-line
+definition, in the order of docs/fkaconv.md.
 """
 from __future__ import annotations
 
