@@ -228,9 +228,12 @@ def test_train_killed_and_resumed_matches_an_uninterrupted_run(tmp_path):
     while ckpt.read_latest(tmp_path / "cut" / "checkpoints") is None and proc.poll() is None:
         assert time.time() - t0 < 240
         time.sleep(0.05)
+    exited_early = proc.poll()
     proc.send_signal(signal.SIGKILL)
-    proc.communicate()
-    killed_at = ckpt.read_latest(tmp_path / "cut" / "checkpoints").name
+    _, err = proc.communicate()
+    latest = ckpt.read_latest(tmp_path / "cut" / "checkpoints")
+    assert latest is not None, f"the run ended (status {exited_early}) without a checkpoint: {err[-2000:]!r}"
+    killed_at = latest.name
     assert killed_at != "step_00000004", "the run finished before it could be killed"
     resumed = subprocess.run(_train_cmd(tmp_path / "cut", 4) + ["--resume"], env=env, capture_output=True,
                              text=True, timeout=300)
