@@ -34,7 +34,7 @@ import os
 import random
 import shutil
 from pathlib import Path
-from typing import Any, Dict, Mapping, Optional, Tuple, Union
+from typing import IO, Any, Callable, Dict, Mapping, Optional, Tuple, Union
 
 import numpy as np
 import torch
@@ -78,34 +78,30 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_save(obj: Any, path: PathLike) -> None:
-    """``torch.save(obj, path)`` through a temporary file and ``os.replace`` (readers never see a partial file)."""
+def _atomic_write(path: PathLike, write: Callable[[IO], Any], mode: str, **open_kw: Any) -> None:
+    """``write(f)`` into a temporary file beside ``path``, flushed and fsynced, then ``os.replace``-d onto ``path``
+    (readers never see a partial file; on an error the temporary file is removed and ``path`` is untouched)."""
     path = Path(path)
     tmp = _tmp_name(path)
     try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
+        with open(tmp, mode, **open_kw) as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def atomic_save(obj: Any, path: PathLike) -> None:
+    """``torch.save(obj, path)`` through a temporary file and ``os.replace`` (readers never see a partial file)."""
+    _atomic_write(path, lambda f: torch.save(obj, f), "wb")
 
 
 def atomic_write_text(path: PathLike, text: str) -> None:
-    """Writes a text file through a temporary file and ``os.replace``."""
-    path = Path(path)
-    tmp = _tmp_name(path)
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Writes a text file (UTF-8) through a temporary file and ``os.replace``."""
+    _atomic_write(path, lambda f: f.write(text), "w", encoding="utf-8")
 
 
 def sha256_file(path: PathLike) -> str:

@@ -584,28 +584,21 @@ def test_ply_foreign_files(tmp_path):
 
 
 def test_ply_corrupt(tmp_path):
-    (tmp_path / "magic.ply").write_bytes(b"PLX\nformat ascii 1.0\nend_header\n")
-    with pytest.raises(DataFormatError, match=r"magic\.ply: not a PLY file"):
-        pd.read_ply(tmp_path / "magic.ply")
+    def rejects(name, data, match):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(DataFormatError, match=match):
+            pd.read_ply(tmp_path / name)
+
+    ascii_ply, xyz = b"ply\nformat ascii 1.0\n", b"property float x\nproperty float y\nproperty float z\nend_header\n"
+    rejects("magic.ply", b"PLX\nformat ascii 1.0\nend_header\n", r"magic\.ply: not a PLY file")
     pd.write_ply(tmp_path / "b.ply", np.ones((10, 3)))
-    (tmp_path / "cut.ply").write_bytes((tmp_path / "b.ply").read_bytes()[:-5])
-    with pytest.raises(DataFormatError, match=r"cut\.ply: truncated"):
-        pd.read_ply(tmp_path / "cut.ply")
-    (tmp_path / "cols.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
-                                        b"property float z\nend_header\n1 2 3\n4 5\n")
-    with pytest.raises(DataFormatError, match=r"cols\.ply: vertex 1: expected 3 values"):
-        pd.read_ply(tmp_path / "cols.ply")
-    (tmp_path / "few.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-                                       b"property float z\nend_header\n1 2 3\n")
-    with pytest.raises(DataFormatError, match=r"few\.ply: truncated.*3 vertices"):
-        pd.read_ply(tmp_path / "few.ply")
-    (tmp_path / "nox.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float y\n"
-                                       b"property float z\nend_header\n1 2\n")
-    with pytest.raises(DataFormatError, match=r"nox\.ply: vertex element has no 'x'"):
-        pd.read_ply(tmp_path / "nox.ply")
-    (tmp_path / "hdr.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n")
-    with pytest.raises(DataFormatError, match=r"hdr\.ply.*end_header"):
-        pd.read_ply(tmp_path / "hdr.ply")
+    rejects("cut.ply", (tmp_path / "b.ply").read_bytes()[:-5], r"cut\.ply: truncated")
+    rejects("cols.ply", ascii_ply + b"element vertex 2\n" + xyz + b"1 2 3\n4 5\n",
+            r"cols\.ply: vertex 1: expected 3 values")
+    rejects("few.ply", ascii_ply + b"element vertex 3\n" + xyz + b"1 2 3\n", r"few\.ply: truncated.*3 vertices")
+    rejects("nox.ply", ascii_ply + b"element vertex 1\nproperty float y\nproperty float z\nend_header\n1 2\n",
+            r"nox\.ply: vertex element has no 'x'")
+    rejects("hdr.ply", ascii_ply + b"element vertex 1\nproperty float x\n", r"hdr\.ply.*end_header")
 
 
 # ---- issue 14: sensor conventions, TUM and ScanNet layouts, depth of another resolution ----------------------------

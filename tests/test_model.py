@@ -37,6 +37,15 @@ def points_in_view(B, N, K, H, W, depth=(1.0, 5.0), generator=None):
     return torch.stack([x, y, z], -1)
 
 
+def ragged_pair(H, W, N, n1):
+    """The seeded small model (eval), two cameras and two clouds of N points in view, the second ragged
+    (lengths N, n1)."""
+    torch.manual_seed(0)
+    model = small().eval()
+    K = camera(2, H, W)
+    return model, K, points_in_view(2, N, K, H, W), torch.tensor([N, n1])
+
+
 @pytest.mark.parametrize("H,W", [(32, 48), (37, 53), (64, 64)])
 @pytest.mark.parametrize("N", [0, 1, 2, 32])
 def test_output_shapes(H, W, N):
@@ -52,12 +61,8 @@ def test_output_shapes(H, W, N):
 
 
 def test_ragged_and_invalid_points_are_ignored():
-    torch.manual_seed(0)
-    model = small().eval()
     H, W = 32, 40
-    K = camera(2, H, W)
-    pts = points_in_view(2, 20, K, H, W)
-    lengths = torch.tensor([20, 7])
+    model, K, pts, lengths = ragged_pair(H, W, 20, 7)
     ref = model(torch.rand(2, 3, H, W), pts, K, lengths=lengths)
     # append garbage: behind the camera, outside the image, NaN; and padding past the lengths
     bad = torch.tensor([[0.0, 0, -1], [100.0, 0, 1], [float("nan"), 0, 1]]).expand(2, 3, 3)
@@ -226,12 +231,8 @@ def test_untrained_fill_model_is_the_fill():
     is the op's, at the padded grid, cropped)."""
     from pointfusion import ops
 
-    torch.manual_seed(0)
-    model = small().eval()
     H, W = 37, 53
-    K = camera(2, H, W)
-    pts = points_in_view(2, 60, K, H, W)
-    lengths = torch.tensor([60, 9])
+    model, K, pts, lengths = ragged_pair(H, W, 60, 9)
     out = model(torch.rand(2, 3, H, W), pts, K, lengths=lengths)
     torch.testing.assert_close(out["depth"], out["fill"], rtol=1e-5, atol=0)
     fill = ops.densify(pts, K, (48, 64), lengths=lengths, sectors=model.config.fill_sectors).depth[..., :H, :W]

@@ -11,6 +11,7 @@ import signal
 import stat
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -123,32 +124,39 @@ def test_version(capsys):
     assert e.value.code == 0 and capsys.readouterr().out.strip() == f"pointfusion {pointfusion.__version__}"
 
 
+def run_fresh_python(code: str, timeout: float) -> None:
+    """Runs code (dedented) in a fresh interpreter, so that what it imports is its own; fails with its stderr."""
+    r = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                       timeout=timeout)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
 def test_cli_help_imports_neither_torch_nor_numpy():
     """`pointfusion --help` must not pay for torch (seconds to import): the package's __init__ is lazy and cli.py
     imports torch only inside the commands."""
-    code = ("import sys\n"
-            "import pointfusion.cli as c\n"
-            "for argv in (['--help'], ['predict', '--help'], ['eval', '--help'], ['train', '--help'], ['--version']):\n"
-            "    try:\n"
-            "        c.main(argv)\n"
-            "    except SystemExit:\n"
-            "        pass\n"
-            "bad = sorted(m for m in ('torch', 'numpy', 'pointfusion._C') if m in sys.modules)\n"
-            "assert not bad, bad\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr[-2000:]
+    run_fresh_python("""
+        import sys
+        import pointfusion.cli as c
+        for argv in (['--help'], ['predict', '--help'], ['eval', '--help'], ['train', '--help'], ['--version']):
+            try:
+                c.main(argv)
+            except SystemExit:
+                pass
+        bad = sorted(m for m in ('torch', 'numpy', 'pointfusion._C') if m in sys.modules)
+        assert not bad, bad
+        """, timeout=60)
 
 
 def test_package_loads_the_ops_on_first_use():
-    code = ("import sys, pointfusion\n"
-            "assert 'torch' not in sys.modules\n"
-            "import torch\n"
-            "assert not hasattr(torch.ops.pointfusion, 'densify') or 'pointfusion._C' not in sys.modules\n"
-            "pointfusion.ops.knn\n"
-            "assert 'pointfusion._C' in sys.modules and pointfusion._C is sys.modules['pointfusion._C']\n"
-            "assert 'cpu' in pointfusion.info()['backends']\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
+    run_fresh_python("""
+        import sys, pointfusion
+        assert 'torch' not in sys.modules
+        import torch
+        assert not hasattr(torch.ops.pointfusion, 'densify') or 'pointfusion._C' not in sys.modules
+        pointfusion.ops.knn
+        assert 'pointfusion._C' in sys.modules and pointfusion._C is sys.modules['pointfusion._C']
+        assert 'cpu' in pointfusion.info()['backends']
+        """, timeout=120)
 
 
 # ---- data errors (exit 1) ------------------------------------------------------------------------------------------

@@ -121,6 +121,8 @@ def sample_support(points: Tensor, n: int, *, lengths: Optional[Tensor] = None, 
     pts = points.detach().cpu()
     generator = None if seed is None else torch.Generator().manual_seed(seed)
 
+    # The scan-order setup below repeats pointfusion/ops/sampling.py on purpose: this is the test oracle, kept
+    # independent of the product code so that a bug there cannot pass its own check.
     valid = torch.isfinite(pts).all(2) & (torch.arange(N) < lengths[:, None])  # [B, N]
     out = torch.full((B, n), -1, dtype=torch.int64)
     for b in range(B):

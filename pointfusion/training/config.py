@@ -29,6 +29,8 @@ from ..models.config import ModelConfig
 __all__ = ["TrainConfig", "DataConfig", "OptimConfig", "LossConfig", "CheckpointConfig", "load_config",
            "config_from_dict", "config_to_dict", "apply_overrides", "RUN_LENGTH_KEYS"]
 
+# One dataclass per config section; their alike runs of `name: type = default` lines are data, not repeated logic.
+
 
 @dataclass
 class DataConfig:
