@@ -12,26 +12,14 @@ threads (T1 / Tn in the case name); the baselines are single-threaded numpy/scip
 """
 from __future__ import annotations
 
-import argparse
-import math
-
 import numpy as np
 import torch
 
-from common import Row, measure, print_table, write_json
+from common import Row, free_cached, measure, op_main, report, scales
 
-import pointfusion
 from pointfusion import reference
 from pointfusion.baselines import ipbasic_fill
 from pointfusion.ops import densify_uv
-
-
-def scales(H: int, W: int, n: int = 5):
-    out = [(H, W)]
-    for _ in range(n - 1):
-        H, W = math.ceil(H / 2), math.ceil(W / 2)
-        out.append((H, W))
-    return out
 
 
 # (name, B, N, H, W)
@@ -92,18 +80,9 @@ def run(device: str, quick: bool, out_dir):
                     measure(row, fn, "cpu", min_run_time=0.2)
                     rows.append(row)
         torch.set_num_threads(all_threads)
-        if device == "cuda":
-            torch.cuda.empty_cache()
-    print_table(rows, f"densify on {device} ({torch.cuda.get_device_name(0) if device == 'cuda' else 'CPU'}, "
-                      f"{all_threads} threads, torch {torch.__version__})")
-    write_json("densify", device, rows, out_dir)
+        free_cached(device)
+    report(rows, "densify", device, out_dir, "densify")
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--quick", action="store_true", help="a few shapes only")
-    ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
-    args = ap.parse_args()
-    _ = pointfusion.info()
-    run(args.device, args.quick, args.out)
+    op_main(__doc__, run)

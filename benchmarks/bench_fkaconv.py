@@ -12,12 +12,11 @@ bytes of the inputs read and the output written once (x, pos, idx, out; twice th
 """
 from __future__ import annotations
 
-import argparse
 import copy
 
 import torch
 
-from common import Row, floor_ms, measure, print_table, sync, write_json
+from common import Row, floor_ms, free_cached, load_ops, measure, op_parser, report, sync
 
 import pointfusion
 from pointfusion import reference
@@ -102,12 +101,8 @@ def run(device: str, quick: bool, out_dir):
                 measure(row, fn, device, scratch)
                 rows.append(row)
         del x, pos, support, idx
-        if device == "cuda":
-            torch.cuda.empty_cache()
-    title = (f"FKAConv on {device} ({torch.cuda.get_device_name(0) if device == 'cuda' else 'CPU'}, "
-             f"{torch.get_num_threads()} threads, torch {torch.__version__}); 'vs ours' = time / ours")
-    print_table(rows, title)
-    write_json("fkaconv", device, rows, out_dir)
+        free_cached(device)
+    report(rows, "fkaconv", device, out_dir, "FKAConv", note="; 'vs ours' = time / ours")
 
 
 _VIEWS = {"aten::" + n for n in ("reshape", "view", "unsqueeze", "squeeze", "transpose", "t", "permute", "expand",
@@ -183,16 +178,13 @@ def count_ops(device: str) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--quick", action="store_true", help="two shapes only")
-    ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
+    ap = op_parser(__doc__, quick_help="two shapes only")
     ap.add_argument("--threads", type=int, default=None, help="CPU threads (default torch's)")
     ap.add_argument("--count-ops", action="store_true", help="only count the ops one call runs (torch.profiler)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    _ = pointfusion.info()
+    load_ops()
     if args.count_ops:
         count_ops(args.device)
     else:

@@ -5,15 +5,13 @@
 """
 from __future__ import annotations
 
-import argparse
 import importlib.util
 
 import torch
 
-from common import Row, floor_ms, measure, print_table, write_json
+from common import Row, floor_ms, free_cached, measure, op_main, report
 from samples import ragged_clouds
 
-import pointfusion
 from pointfusion import reference
 from pointfusion.ops import knn
 
@@ -102,11 +100,8 @@ def run(device: str, quick: bool, out_dir):
                 measure(row, fn, device, scratch)
             rows.append(row)
         del q, p
-        if device == "cuda":
-            torch.cuda.empty_cache()
-    print_table(rows, f"kNN on {device} ({torch.cuda.get_device_name(0) if device == 'cuda' else 'CPU'}, "
-                      f"{torch.get_num_threads()} threads, torch {torch.__version__})")
-    write_json("knn", device, rows, out_dir)
+        free_cached(device)
+    report(rows, "knn", device, out_dir, "kNN")
 
 
 def keops_knn(q, p, k):
@@ -129,10 +124,4 @@ def faiss_knn(q, p, k):
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--quick", action="store_true", help="a few shapes only")
-    ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
-    args = ap.parse_args()
-    _ = pointfusion.info()
-    run(args.device, args.quick, args.out)
+    op_main(__doc__, run)

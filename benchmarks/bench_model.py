@@ -21,7 +21,7 @@ import time
 import torch
 import torch.nn.functional as F
 
-from common import Row, measure, print_table, write_json
+from common import Row, device_name, measure, print_table, write_json
 
 from pointfusion.losses import multiscale_loss
 from pointfusion.models import PointFusion, PointFusionConfig
@@ -189,8 +189,7 @@ def main():
         for r in new:
             r.shape.update(width=width, params=n_params, suite=name)
         rows += new
-        gpu = torch.cuda.get_device_name(0) if device == "cuda" else "CPU"
-        print_table(new, f"PointFusion {name} (width {width}, {n_params:,} params) on {device} ({gpu}, "
+        print_table(new, f"PointFusion {name} (width {width}, {n_params:,} params) on {device} ({device_name(device)}, "
                          f"torch {torch.__version__}) [{time.perf_counter() - t0:.0f} s]")
         write_json("model", device, rows, args.out)  # after every suite: a timeout keeps what ran
 

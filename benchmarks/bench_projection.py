@@ -11,25 +11,13 @@ written once (for a gather: only the pixels that are read).
 """
 from __future__ import annotations
 
-import argparse
-import math
-
 import torch
 
-from common import Row, floor_ms, measure, print_table, write_json
+from common import Row, floor_ms, free_cached, measure, op_main, report, scales
 from samples import camera, scene_points
 
-import pointfusion
 from pointfusion import reference
 from pointfusion.ops import gather_from_image, project_points, scale_intrinsics, scatter_to_image, sparse_depth
-
-
-def scales(H: int, W: int, n: int = 5):
-    out = [(H, W)]
-    for _ in range(n - 1):
-        H, W = math.ceil(H / 2), math.ceil(W / 2)
-        out.append((H, W))
-    return out
 
 
 # (name, B, N, H, W, C, src size for the intrinsics)
@@ -110,19 +98,9 @@ def run(device: str, quick: bool, out_dir):
                 measure(row, fn, device, scratch)
                 rows.append(row)
         del inputs
-        if device == "cuda":
-            torch.cuda.empty_cache()
-    print_table(rows, f"projection / scatter / gather on {device} "
-                      f"({torch.cuda.get_device_name(0) if device == 'cuda' else 'CPU'}, "
-                      f"{torch.get_num_threads()} threads, torch {torch.__version__})")
-    write_json("projection", device, rows, out_dir)
+        free_cached(device)
+    report(rows, "projection", device, out_dir, "projection / scatter / gather")
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--quick", action="store_true", help="a few shapes only")
-    ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
-    args = ap.parse_args()
-    _ = pointfusion.info()
-    run(args.device, args.quick, args.out)
+    op_main(__doc__, run)

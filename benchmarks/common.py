@@ -1,19 +1,22 @@
-"""Benchmark helpers: timing, peak memory, floors, device facts, table and JSON output (docs/conventions.md#benchmarks).
+"""Benchmark helpers: timing, peak memory, floors, device facts, table and JSON output, the op benchmarks' command
+line (docs/conventions.md#benchmarks).
 
 Every benchmark runs our op, its reference and any installed peer side by side in one process, so the ratios
 in one run are what counts; absolute GPU times are quoted with the card they came from.
 """
 from __future__ import annotations
 
+import argparse
 import gc
 import json
+import math
 import os
 import platform
 import subprocess
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import torch
 import torch.utils.benchmark as tb
@@ -189,3 +192,54 @@ def write_json(name: str, device: str, rows: list[Row], out_dir: Optional[str] =
     os.replace(tmp, path)  # atomic
     print(f"\nwrote {path}")
     return path
+
+
+def scales(H: int, W: int, n: int = 5) -> list[tuple[int, int]]:
+    """The model's n image scales from H x W: each the stride-2 (ceil) downsampling of the one before."""
+    out = [(H, W)]
+    for _ in range(n - 1):
+        H, W = math.ceil(H / 2), math.ceil(W / 2)
+        out.append((H, W))
+    return out
+
+
+def device_name(device: str) -> str:
+    """The GPU's name on CUDA, else "CPU" (for table titles)."""
+    return torch.cuda.get_device_name(0) if device == "cuda" else "CPU"
+
+
+def free_cached(device: str) -> None:
+    """Hands cached CUDA memory back between cases (nothing on the CPU), so that one case's tensors do not count
+    against the next one's memory check."""
+    if device == "cuda":
+        torch.cuda.empty_cache()
+
+
+def report(rows: list[Row], name: str, device: str, out_dir: Optional[str], what: str, note: str = "") -> Path:
+    """print_table under the op benchmarks' title (what, device, GPU name, threads, torch), then write_json."""
+    print_table(rows, f"{what} on {device} ({device_name(device)}, {torch.get_num_threads()} threads, "
+                      f"torch {torch.__version__}){note}")
+    return write_json(name, device, rows, out_dir)
+
+
+def op_parser(doc: str, quick_help: str = "a few shapes only") -> argparse.ArgumentParser:
+    """The op benchmarks' flags: --device (default cuda when available), --quick, --out; add more before parsing."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--quick", action="store_true", help=quick_help)
+    ap.add_argument("--out", default=None, help="output folder for the JSON (default benchmarks/results)")
+    return ap
+
+
+def load_ops() -> None:
+    """Loads pointfusion's compiled ops before any timing (an import error shows here, not inside a timed call)."""
+    import pointfusion
+
+    _ = pointfusion.info()
+
+
+def op_main(doc: str, run: Callable[[str, bool, Optional[str]], object], argv: Optional[Sequence[str]] = None) -> None:
+    """An op benchmark's entry point: parse op_parser's flags, load the ops, run(device, quick, out_dir)."""
+    args = op_parser(doc).parse_args(argv)
+    load_ops()
+    run(args.device, args.quick, args.out)
