@@ -12,7 +12,7 @@ DEMO_DEPS := matplotlib tqdm
 # training time of `make demo` when no small checkpoint is shipped
 DEMO_MINUTES ?= 3
 
-.PHONY: setup test bench demo clean
+.PHONY: setup test bench demo clean lint
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -38,3 +38,7 @@ bench: setup
 
 clean:
 	rm -rf build $(VENV) .pytest_cache .hypothesis demo_out runs/demo-small
+
+# Style: ruff (config in pyproject.toml; pip install ruff). Not part of `make test` so that CI needs no linter.
+lint:
+	$(PY) -m ruff check .

@@ -6,7 +6,8 @@ benchmarked in bench_knn.py). Prints a table and writes benchmarks/results/fkaco
     python benchmarks/bench_fkaconv.py --device cuda [--quick] [--out DIR] [--threads T]
     python benchmarks/bench_fkaconv.py --device cuda --count-ops    # ops per call (host overhead), no timing
 
-Floor per row (docs/fkaconv.md#parameters-and-flops): max(bytes / bandwidth, FLOPs / FP32 peak, launch), with the forward FLOPs
+Floor per row (docs/fkaconv.md#parameters-and-flops): max(bytes / bandwidth, FLOPs / FP32 peak, launch), with the
+forward FLOPs
 B M [K (8 S^2 + 2 D S + 18 S + 15) + 2 S Cin (K + Cout)], forward+backward counted as 3x the forward, and the
 bytes of the inputs read and the output written once (x, pos, idx, out; twice that with the backward).
 """
@@ -29,7 +30,8 @@ CASES = [
     ("B32 N=M=2048 K16 32->64", 32, 2048, 2048, 16, 32, 64),
     ("B32 M128/N512 K16 256->256", 32, 512, 128, 16, 256, 256),
     ("B1 N=M=20000 K16 64->64", 1, 20000, 20000, 16, 64, 64),
-    # FKAConv's ModelNet encoder (docs/fkaconv.md#the-fkaconv-networks), batch 16: the input layer and the first ResnetBlock convolutions
+    # FKAConv's ModelNet encoder (docs/fkaconv.md#the-fkaconv-networks), batch 16: the input layer and the first
+    # ResnetBlock convolutions
     ("model cv0 B16 N=M=2048 1->64", 16, 2048, 2048, 16, 1, 64),
     ("model blk B16 M512/N2048 32->32", 16, 2048, 512, 16, 32, 32),
     ("model blk B16 M128/N512 64->64", 16, 512, 128, 16, 64, 64),
@@ -100,7 +102,7 @@ def run(device: str, quick: bool, out_dir):
                     row.extra = {"gflop": flops / 1e9}
                 measure(row, fn, device, scratch)
                 rows.append(row)
-        del x, pos, support, idx
+        x = pos = support = idx = None  # free the case's inputs before the next one
         free_cached(device)
     report(rows, "fkaconv", device, out_dir, "FKAConv", note="; 'vs ours' = time / ours")
 

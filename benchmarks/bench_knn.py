@@ -10,7 +10,6 @@ import importlib.util
 import torch
 
 from common import Row, floor_ms, free_cached, measure, op_main, report
-from samples import ragged_clouds
 
 from pointfusion import reference
 from pointfusion.ops import knn
@@ -99,7 +98,7 @@ def run(device: str, quick: bool, out_dir):
             else:
                 measure(row, fn, device, scratch)
             rows.append(row)
-        del q, p
+        q = p = None  # free the case's inputs before the next one (the closures above are done with them)
         free_cached(device)
     report(rows, "knn", device, out_dir, "kNN")
 

@@ -39,7 +39,8 @@ class Row:
 
 
 def device_facts(device: str) -> dict:
-    facts = {"device": device, "torch": torch.__version__, "cuda": torch.version.cuda, "python": platform.python_version(),
+    facts = {"device": device, "torch": torch.__version__, "cuda": torch.version.cuda,
+             "python": platform.python_version(),
              "cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads()}
     if device == "cuda":
         p = torch.cuda.get_device_properties(0)

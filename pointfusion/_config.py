@@ -62,5 +62,6 @@ def use_reference() -> bool:
     if _use_reference and not _warned_reference:
         _warned_reference = True
         warnings.warn("pointfusion: running the pure-PyTorch reference ops instead of the compiled kernels "
-                      "(POINTFUSION_USE_REFERENCE / set_use_reference).", RuntimeWarning, stacklevel=4)  # the user's line: caller -> op wrapper -> reference_fallback -> here
+                      "(POINTFUSION_USE_REFERENCE / set_use_reference).", RuntimeWarning,
+                      stacklevel=4)  # the user's line: caller -> op wrapper -> reference_fallback -> here
     return _use_reference

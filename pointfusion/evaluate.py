@@ -12,9 +12,9 @@ Data sources (``--data``): ``synthetic`` (the synthetic ``test`` split: seeds ne
 ``synthetic:indoor`` / ``synthetic:outdoor`` for one kind), ``rgbd:FOLDER`` (:class:`pointfusion.data.RGBDFolder`:
 RGB + depth PNGs + intrinsics, e.g. the real frames of docs/data.md), ``nyu:PATH`` (sparse-to-dense h5, the
 228 x 304 crop), ``kitti:FOLDER`` (depth-completion layout), ``kitti-lidar:FOLDER`` (KITTI frames with a scan but no
-dense ground truth: 20% of the projected scan held out as ground truth, :class:`KittiLidarHoldout`). Outputs: ``results.json``, ``results.md`` (RMSE and
-delta1 tables) and ``rmse_vs_points.png`` (RMSE vs points, one curve per method, as the paper's Fig. 7c; needs
-matplotlib, skipped with a message without it).
+dense ground truth: 20% of the projected scan held out as ground truth, :class:`KittiLidarHoldout`).
+Outputs: ``results.json``, ``results.md`` (RMSE and delta1 tables) and ``rmse_vs_points.png`` (RMSE vs points,
+one curve per method, as the paper's Fig. 7c; needs matplotlib, skipped with a message without it).
 
 Length: :func:`evaluate` (~90 lines) is one sweep loop (frame x pattern x count x method) with its set-up and
 summary; the per-method bodies are a few lines each, so splitting it would only move the loop variables around.

@@ -81,6 +81,6 @@ def test_info_lists_every_schema():
 
 
 def test_version_mismatch_is_a_clear_import_error():
-    with pytest.raises(ImportError, match=r"built against torch 1\.0\.0, but torch .* is installed.*--no-build-isolation"):
+    with pytest.raises(ImportError, match=r"built against torch 1\.0\.0, but torch .* is installed.*--no-build-isolation"):  # noqa: E501 (one message or literal, kept greppable)
         check_torch_version("1.0.0", torch.__version__)
     check_torch_version(torch.__version__, torch.__version__)

@@ -59,7 +59,8 @@ def test_predict_writes_every_output(tmp_path, capsys, tiny_checkpoint):
     assert depth.shape == (480, 640) and depth.dtype == np.float32 and (depth > 0).all()
     png = np.array(Image.open(o / "TUM_color_depth.png"))
     assert png.dtype == np.uint16 and png.shape == (480, 640)
-    np.testing.assert_array_equal(png, np.clip(np.rint(depth.astype(np.float64) * 1000), 0, 65535).astype(np.uint16))  # millimetres
+    mm = np.clip(np.rint(depth.astype(np.float64) * 1000), 0, 65535).astype(np.uint16)  # millimetres
+    np.testing.assert_array_equal(png, mm)
     assert np.array(Image.open(o / "TUM_color_depth_color.png")).shape == (480, 640, 3)
     assert np.array(Image.open(o / "TUM_color_confidence.png")).shape == (480, 640, 3)
     cloud = read_ply(o / "TUM_color.ply")
@@ -183,7 +184,8 @@ def test_eval_sweep_json_and_markdown(tmp_path, capsys, tiny_checkpoint):
                               "uniform", "--out", tmp_path / "tum"], capsys)
     assert code == 0, err
     r = json.loads((tmp_path / "tum" / "results.json").read_text())
-    assert r["methods"] == ["nearest", "linear", "ipbasic", "fill"] and 0 < r["metrics"]["uniform"]["linear"]["32"]["rmse"]
+    assert r["methods"] == ["nearest", "linear", "ipbasic", "fill"]
+    assert 0 < r["metrics"]["uniform"]["linear"]["32"]["rmse"]
 
 
 def test_eval_errors(capsys, tmp_path):

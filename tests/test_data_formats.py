@@ -470,7 +470,7 @@ def test_colmap_header_comment_written_in_full(tmp_path):
     model, _, _ = _colmap_model()
     pd.write_colmap_model(tmp_path, model)
     head = (tmp_path / "images.txt").read_text().splitlines()[:4]
-    assert head[1].startswith("#   IMAGE_ID") and head[2].startswith("#   POINTS2D") and "Number of images: 2" in head[3]
+    assert head[1].startswith("#   IMAGE_ID") and head[2].startswith("#   POINTS2D") and "Number of images: 2" in head[3]  # noqa: E501 (one message or literal, kept greppable)
 
 
 def test_colmap_prefers_binary_and_validates(tmp_path):
@@ -526,7 +526,7 @@ def test_colmap_corrupt_text(tmp_path):
     with pytest.raises(DataFormatError, match=r"points3D\.txt.*says 4 points.*holds 3"):
         pd.read_colmap_model(tmp_path)
     pd.write_colmap_model(tmp_path, model)
-    cams = (tmp_path / "cameras.txt").read_text().replace("PINHOLE 64 48 50.0 52.0 32.0 24.0", "PINHOLE 64 48 50.0 52.0")
+    cams = (tmp_path / "cameras.txt").read_text().replace("PINHOLE 64 48 50.0 52.0 32.0 24.0", "PINHOLE 64 48 50.0 52.0")  # noqa: E501 (one message or literal, kept greppable)
     (tmp_path / "cameras.txt").write_text(cams)
     with pytest.raises(DataFormatError, match=r"cameras\.txt: line \d+: camera 1 model PINHOLE needs 4 parameters"):
         pd.read_colmap_model(tmp_path)

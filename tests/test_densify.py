@@ -262,7 +262,7 @@ def test_densify_wrapper_errors():
         densify(torch.rand(1, 5, 3), torch.zeros(3, 3), (4, 4))
 
 
-# ---- the shared op tester (tests/op_tester.py) ------------------------------------------------------------------------
+# ---- the shared op tester (tests/op_tester.py) ---------------------------------------------------------------
 def _samples(device, dtype, sectors):
     # every power on clouds of every shape (1 x 1 images, single rows and columns, points outside the image,
     # non-finite and non-positive points), and random lengths

@@ -71,7 +71,8 @@ def test_state_dict_matches_lightconvpoint_and_loads_strict():
         assert torch.equal(ours.state_dict()[k], v) and torch.equal(lcp2.state_dict()[k], v)
     # norm_radius: a buffer (DDP broadcasts it, optimisers never see it) with LightConvPoint's key and shape
     assert "norm_radius" in dict(ours.named_buffers()) and "norm_radius" not in dict(ours.named_parameters())
-    assert sum(p.numel() for p in ours.parameters()) == 1138 + 16 * 8 * 32 + 32  # docs/fkaconv.md#parameters-and-flops, + bias
+    # docs/fkaconv.md#parameters-and-flops, + bias
+    assert sum(p.numel() for p in ours.parameters()) == 1138 + 16 * 8 * 32 + 32
     assert "8, 32, kernel_size=16, neighbors=16, bias=True" in repr(ours)
 
 
@@ -391,7 +392,8 @@ def test_fkaconv_compile_inductor_smoke():
 # ---- errors -----------------------------------------------------------------------------------------------------
 def _args():
     _, x, pos, support, idx, _, _ = sample_inputs_fkaconv(dtype=torch.float32)[0]
-    return dict(x=x, pos=pos, support=support, idx=idx, weights=reference.lcp_weights(make_lcp(4, 5, dtype=torch.float32)))
+    weights = reference.lcp_weights(make_lcp(4, 5, dtype=torch.float32))
+    return dict(x=x, pos=pos, support=support, idx=idx, weights=weights)
 
 
 def _with(**kw):
@@ -423,7 +425,7 @@ FKACONV_ERRORS = [
      r"idx must lie in \[-1, N\) = \[-1, 40\), got values in \[0, 40\]"),
     (_with(idx=lambda a: a["idx"].clone().index_fill_(2, torch.tensor([0]), -2)), ValueError,
      r"idx must lie in \[-1, N\) = \[-1, 40\), got values in \[-2, 39\]"),
-    (_with(lengths=torch.tensor([41, 3])), ValueError, r"lengths must lie in \[0, N\] = \[0, 40\], got values in \[3, 41\]"),
+    (_with(lengths=torch.tensor([41, 3])), ValueError, r"lengths must lie in \[0, N\] = \[0, 40\], got values in \[3, 41\]"),  # noqa: E501 (one message or literal, kept greppable)
     (_with(support_lengths=torch.tensor([-1, 3])), ValueError, r"support_lengths must lie in \[0, M\] = \[0, 12\]"),
     (_with(weights=lambda a: {k: v for k, v in a["weights"].items() if k != "alpha"}), RuntimeError,
      r"weights lacks \['alpha'\]"),

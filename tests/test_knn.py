@@ -174,7 +174,7 @@ ERROR_CASES = [  # the raw op's arguments (queries, points, queries_lengths, poi
 ]
 
 
-# ---- the shared op tester (tests/op_tester.py) ------------------------------------------------------------------------
+# ---- the shared op tester (tests/op_tester.py) ---------------------------------------------------------------
 def _sample(q, p, ql, pl, k):
     return Sample((q, p, k), dict(queries_lengths=ql, points_lengths=pl))
 

@@ -55,7 +55,8 @@ def test_output_shapes(H, W, N):
     out = model(torch.rand(2, 3, H, W), points_in_view(2, N, K, H, W), K)
     assert out["depth"].shape == (2, 1, H, W) and out["confidence"].shape == (2, 1, H, W)
     assert len(out["multiscale"]) == 5
-    assert out["multiscale"][0].shape[-2] >= H and out["multiscale"][-1].shape[-2] == out["multiscale"][0].shape[-2] // 16
+    ms = out["multiscale"]
+    assert ms[0].shape[-2] >= H and ms[-1].shape[-2] == ms[0].shape[-2] // 16
     assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
     assert ((out["confidence"] > 0) & (out["confidence"] < 1)).all()
 

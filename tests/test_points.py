@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
-from pointfusion.data import (SyntheticScenes, backproject, collate, depth_to_points, lidar_points, make_intrinsics, pad_points,
-                              pixel_index, points_to_depth, project, resize_intrinsics, sample_points, sfm_points,
-                              uniform_points)
+from pointfusion.data import (SyntheticScenes, backproject, collate, depth_to_points, lidar_points, make_intrinsics,
+                              pad_points, pixel_index, points_to_depth, project, resize_intrinsics, sample_points,
+                              sfm_points, uniform_points)
 
 
 @pytest.fixture(scope="module")

@@ -201,7 +201,7 @@ _JSON = st.recursive(st.none() | st.booleans() | st.floats() | st.integers() | s
 
 
 @FUZZ
-@given(content=st.one_of(inputs(b"525 525 319.5 239.5"), inputs(json.dumps({"fx": 1, "fy": 2, "cx": 3, "cy": 4}).encode()),
+@given(content=st.one_of(inputs(b"525 525 319.5 239.5"), inputs(json.dumps({"fx": 1, "fy": 2, "cx": 3, "cy": 4}).encode()),  # noqa: E501 (one message or literal, kept greppable)
                          _JSON.map(lambda v: json.dumps(v).encode()), st.text(max_size=200).map(str.encode)),
        suffix=st.sampled_from([".txt", ".json"]))
 def test_fuzz_read_intrinsics(content, suffix):

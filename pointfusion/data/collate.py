@@ -1,4 +1,5 @@
-"""Batching samples whose point clouds differ in size: padded [B, N, 3] points + ``lengths`` (docs/data.md#conventions)."""
+"""Batching samples whose point clouds differ in size: padded [B, N, 3] points + ``lengths``
+(docs/data.md#conventions)."""
 from __future__ import annotations
 
 from typing import Dict, List, Optional, Sequence, Tuple

@@ -147,11 +147,11 @@ def rotmat_to_qvec(R) -> np.ndarray:
         w = np.sqrt(1.0 + tr) / 2
         q = [w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)]
     else:
-        i, j, l = (k - 1, k % 3, (k + 1) % 3)
-        v = np.sqrt(1.0 + R[i, i] - R[j, j] - R[l, l]) / 2
+        i, j, m = (k - 1, k % 3, (k + 1) % 3)
+        v = np.sqrt(1.0 + R[i, i] - R[j, j] - R[m, m]) / 2
         q = np.zeros(4)
-        q[0] = (R[l, j] - R[j, l]) / (4 * v)
-        q[1 + i], q[1 + j], q[1 + l] = v, (R[j, i] + R[i, j]) / (4 * v), (R[l, i] + R[i, l]) / (4 * v)
+        q[0] = (R[m, j] - R[j, m]) / (4 * v)
+        q[1 + i], q[1 + j], q[1 + m] = v, (R[j, i] + R[i, j]) / (4 * v), (R[m, i] + R[i, m]) / (4 * v)
     q = np.asarray(q, dtype=np.float64)
     q /= np.linalg.norm(q)
     return -q if q[0] < 0 else q
