@@ -26,7 +26,7 @@ def main():
     Hp, Wp = -(-args.height // st) * st, -(-args.width // st) * st
     chans, pchans = cfg.scaled(cfg.channels), cfg.scaled(cfg.point_channels)
     print(f"input {args.height}x{args.width} (padded to {Hp}x{Wp}), width x{cfg.width}")
-    print(f"| block | resolution | channels | parameters |\n|---|---|---|---|")
+    print("| block | resolution | channels | parameters |\n|---|---|---|---|")
     print(f"| stem (sparse + RGBD convs) | {Hp}x{Wp} | {model.stem_sparse[-1][0].out_channels * 2} | "
           f"{count(model.stem_sparse) + count(model.stem_rgbd):,} |")
     for s, layer in enumerate(model.pyramid):
