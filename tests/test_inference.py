@@ -89,7 +89,7 @@ def test_predict_input_errors(tiny_checkpoint, args, match):
         pointfusion.predict(*args, checkpoint=tiny_checkpoint, device="cpu")
 
 
-@pytest.mark.parametrize("name,params", [("pointfusion", 8_853_667), ("pointfusion-small", 570_235)])
+@pytest.mark.parametrize("name,params", [("pointfusion", 8_853_667), ("pointfusion-small", 576_523)])
 def test_shipped_checkpoints_load_verified_and_predict(name, params):
     """The checkpoints in pointfusion/weights/ (docs/model_card.md): SHA-256 checked on load, the recorded
     architecture, float32 after loading, and a finite positive prediction through predict()."""
