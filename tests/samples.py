@@ -1,7 +1,16 @@
 """Shared input generators: the tests and the benchmarks draw the same cases (pytorch3d's pattern)."""
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import torch
+
+# The real RGB-D frames of docs/data.md ("Real evaluation frames"), not in the repository: the folder named by
+# POINTFUSION_RGBD, by default shared/data/rgbd next to the checkout. The tests that read them skip without them.
+REAL_FRAMES = Path(os.environ.get("POINTFUSION_RGBD",
+                                  Path(__file__).resolve().parents[2] / "shared" / "data" / "rgbd"))
+REAL_FRAMES_MISSING = "the real frames of docs/data.md are not there (set POINTFUSION_RGBD)"
 
 
 def ragged_clouds(B: int, N: int, D: int = 3, *, device="cpu", dtype=torch.float32, min_len: int = 0,

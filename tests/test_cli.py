@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from tiny_model import REAL, TINY, TUM, tiny_checkpoint, tum_frame  # noqa: E402,F401
 
 from pointfusion.cli import main  # noqa: E402
+from samples import REAL_FRAMES, REAL_FRAMES_MISSING  # noqa: E402
 
 K_TEXT = "525,525,319.5,239.5"
 
@@ -361,11 +362,11 @@ def test_predict_sparse_png_with_kinect_no_measurement_code(tmp_path, capsys, ti
 
 
 def test_eval_tum_sequence_from_its_readme(tmp_path, capsys):
-    """`pointfusion eval --data rgbd:../shared/data/rgbd/tum_fr1_rpy` (the README's command; the frames are those of
+    """`pointfusion eval --data rgbd:$RGBD/tum_fr1_rpy` (the README's command; the frames are those of
     docs/data.md: associations.txt, depth/5000, intrinsics.json) reads the TUM layout; two frames, baselines only."""
-    root = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "rgbd" / "tum_fr1_rpy"
+    root = REAL_FRAMES / "tum_fr1_rpy"
     if not root.is_dir():
-        pytest.skip("the real frames of docs/data.md are not in ../shared/data/rgbd")
+        pytest.skip(REAL_FRAMES_MISSING)
     code, out, err = run_cli(["eval", "--data", f"rgbd:{root}", "--no-model", "--samples", 2, "--counts", 32,
                               "--patterns", "uniform", "--baselines", "nearest", "--out", tmp_path], capsys)
     assert code == 0, err

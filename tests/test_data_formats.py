@@ -10,13 +10,12 @@ import pytest
 import torch
 
 from pointfusion import data as pd
+from samples import REAL_FRAMES, REAL_FRAMES_MISSING
 from pointfusion.data import DataFormatError
 
 PIL = pytest.importorskip("PIL.Image")
 
-# The real frames of docs/data.md ("Real evaluation frames": sources and conventions), kept beside the checkout;
-# the tests that read them skip without them.
-SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "rgbd"
+SHARED = REAL_FRAMES
 KITTI_DEMO = SHARED / "kitti_object_lidar_pointpillars_demo" / "val"
 
 
@@ -231,7 +230,7 @@ def test_rgbd_folder_errors(tmp_path):
 def test_rgbd_folder_reads_shared_sets(name, kwargs, size, depth_range):
     root = SHARED / name
     if not root.is_dir():
-        pytest.skip("the real frames of docs/data.md are not in ../shared/data/rgbd")
+        pytest.skip(REAL_FRAMES_MISSING)
     ds = pd.RGBDFolder(root, **kwargs)
     item = ds[0]
     assert len(ds) >= 2 and item["rgb"].shape == (3, *size) and item["depth"].shape == (1, *size)
@@ -319,7 +318,7 @@ def test_kitti_crop_intrinsics():
         pd.kitti_bottom_crop(300, 1242)
 
 
-@pytest.mark.skipif(not KITTI_DEMO.is_dir(), reason="the real frames of docs/data.md are not in ../shared/data/rgbd")
+@pytest.mark.skipif(not KITTI_DEMO.is_dir(), reason=REAL_FRAMES_MISSING)
 def test_real_kitti_calib_and_projection():
     calib = pd.read_kitti_calib(KITTI_DEMO / "000134.txt")
     K, t = pd.kitti_camera(calib, 2)
@@ -713,7 +712,7 @@ def test_tum_associations_file_either_order_and_errors(tmp_path):
 def test_tum_fr1_rpy_from_its_readme():
     root = SHARED / "tum_fr1_rpy"
     if not root.is_dir():
-        pytest.skip("the real frames of docs/data.md are not in ../shared/data/rgbd")
+        pytest.skip(REAL_FRAMES_MISSING)
     from pointfusion.evaluate import open_frames
 
     frames, protocol = open_frames(f"rgbd:{root}")

@@ -14,7 +14,7 @@ from pointfusion.ops import project_points, scale_intrinsics, sparse_depth
 
 from conftest import CUDA_SKIP
 from op_tester import ErrorCase, OpErrorTester, OpSpec
-from samples import camera, rigid, sample_inputs_project_points, sample_inputs_sparse_depth, scene_points
+from samples import REAL_FRAMES, camera, rigid, sample_inputs_project_points, sample_inputs_sparse_depth, scene_points
 
 PROJECT = torch.ops.pointfusion.project_points.default
 SPARSE = torch.ops.pointfusion.sparse_depth.default
@@ -446,7 +446,7 @@ def test_sparse_depth_cpu_cuda_parity_and_grad():
 # ---- real data: a KITTI LiDAR scan against its projection in derived_velodyne_proj --------------------------------
 def _kitti_frames():
     frames = [ROOT / "tests" / "data" / "kitti_object" / "000134"]
-    shared = ROOT.parent / "shared" / "data" / "rgbd" / "kitti_object_lidar_pointpillars_demo"
+    shared = REAL_FRAMES / "kitti_object_lidar_pointpillars_demo"
     if shared.is_dir():
         frames += sorted(p.with_suffix("") for p in shared.glob("*/*.bin"))
     return [pytest.param(f, id=f"{f.parent.name}/{f.name}") for f in frames]
