@@ -117,8 +117,7 @@ def load_model(name_or_path: Union[str, Path, None] = None, *, device: Union[str
         raise ckpt.CheckpointError(f"checkpoint {d}: its weights do not load ({type(e).__name__}: {first[:200]}); "
                                    "a pointfusion checkpoint holds plain tensors only") from e
     mc = dict(index.get("metadata", {}).get("model_config", {}))
-    names = {f.name for f in dataclasses.fields(PointFusionConfig)}
-    unknown = sorted(set(mc) - names - set(PointFusionConfig.RETIRED))
+    unknown = PointFusionConfig.unknown_fields(mc)
     if unknown:
         raise ckpt.CheckpointError(f"checkpoint {d}: model_config has fields {unknown} that this version's "
                                    "PointFusionConfig does not know (a newer pointfusion wrote it?)")

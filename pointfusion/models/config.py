@@ -62,14 +62,19 @@ class PointFusionConfig:
         return cls(**{**cls.PAPER, **overrides})
 
     @classmethod
+    def unknown_fields(cls, d: dict) -> list:
+        """The keys of a saved config that are neither fields nor :attr:`RETIRED`, sorted."""
+        return sorted(set(d) - {f.name for f in dataclasses.fields(cls)} - set(cls.RETIRED))
+
+    @classmethod
     def from_dict(cls, d: dict) -> "PointFusionConfig":
         """A config from saved fields (lists become tuples); a dict from before the fill model gets the paper's
         architecture; retired fields (:attr:`RETIRED`) are dropped. Unknown keys raise ValueError."""
         d = {k: v for k, v in d.items() if k not in cls.RETIRED}
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
+        unknown = cls.unknown_fields(d)
         if unknown:
-            raise ValueError(f"PointFusionConfig: unknown field(s) {unknown}; valid: {sorted(names)}")
+            raise ValueError(f"PointFusionConfig: unknown field(s) {unknown}; "
+                             f"valid: {sorted(f.name for f in dataclasses.fields(cls))}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         if "prior" not in kw:
             kw = {**cls.PAPER, **kw}
