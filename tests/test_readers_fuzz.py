@@ -144,10 +144,10 @@ def test_fuzz_read_kitti_calib_and_use_it(content):
 
 
 def _colmap_files(binary: bool) -> dict:
-    from test_data_formats import _colmap_model
+    from data_cases import colmap_model
 
     d = Path(tempfile.mkdtemp(prefix="pf_fuzz_"))
-    pd.write_colmap_model(d, _colmap_model()[0], binary=binary)
+    pd.write_colmap_model(d, colmap_model()[0], binary=binary)
     return {p.name: p.read_bytes() for p in d.iterdir()}
 
 

@@ -1,5 +1,6 @@
 """Tests of the FKAConv references in pointfusion.reference: the LightConvPoint FKAConv oracle
-(reference.lightconvpoint), the masked fkaconv reference and support sampling. CPU, float64, a few seconds."""
+(reference.lightconvpoint) and the masked fkaconv reference. CPU, float64, a few seconds. The support sampler's
+reference: test_reference_sampling.py."""
 import copy
 
 import pytest
@@ -14,9 +15,9 @@ from pointfusion.reference import (
     sample_support,
 )
 
-DT = torch.float64
+from fkaconv_cases import ALPHA, BETA, DT, RADIUS0, leaves, make_lcp
+
 NAN, INF = float("nan"), float("inf")
-RADIUS0, ALPHA, BETA = 0.3, 3.0, 0.5
 
 
 def knn_idx(pos, support, k):
@@ -32,26 +33,6 @@ def make_cloud(gen, B, N, M, K, cin):
     sid = torch.stack([torch.randperm(N, generator=gen)[:M] for _ in range(B)])
     support = torch.gather(pos, 2, sid[:, None].expand(B, 3, M)).clone()
     return x, pos, support, knn_idx(pos, support, K)
-
-
-def make_layer(cin, cout, bias=False, S=16, seed=0):
-    """An LCPFKAConv in float64 with every parameter moved off its init value, so each one matters."""
-    torch.manual_seed(seed)
-    layer = LCPFKAConv(cin, cout, S, bias=bias).to(DT)
-    with torch.no_grad():
-        for bn in (layer.bn1, layer.bn2):
-            bn.weight.uniform_(0.5, 1.5)
-            bn.bias.normal_(0.0, 0.5)
-        layer.alpha.fill_(ALPHA)
-        layer.beta.fill_(BETA)
-        layer.norm_radius.fill_(RADIUS0)
-        if bias:
-            layer.cv.bias.normal_()
-    return layer
-
-
-def leaves(*tensors):
-    return [t.detach().clone().requires_grad_() for t in tensors]
 
 
 def masked_max_distance(pos, support, idx):
@@ -92,7 +73,7 @@ def test_fkaconv_matches_lcp_forward_radius_and_gradients(training, bias, explic
     B, N, M, K, cin, cout = 2, 40, 12, 8, 4, 5
     x, pos, support, idx = make_cloud(gen, B, N, M, K, cin)
     g = torch.randn(B, cout, M, generator=gen, dtype=DT)
-    lcp = make_layer(cin, cout, bias).train(training)
+    lcp = make_lcp(cin, cout, bias).train(training)
     ref = copy.deepcopy(lcp)
 
     ins_lcp = leaves(x, pos, support)
@@ -135,7 +116,7 @@ def test_uniform_partial_neighbourhoods_match_lcp_on_truncated_idx(training):
     x, pos, support, idx = make_cloud(gen, B, N, M, K, 4)
     masked = torch.where(torch.arange(K) < kv, idx, -1)
     masked = torch.gather(masked, 2, torch.argsort(torch.rand(B, M, K, generator=gen), dim=2))
-    lcp = make_layer(4, 5, bias=True).train(training)
+    lcp = make_lcp(4, 5, bias=True).train(training)
     ref = copy.deepcopy(lcp)
 
     out_lcp = lcp(lcp_gather(x, idx[..., :kv]), lcp_gather(pos, idx[..., :kv]), support)
@@ -182,7 +163,7 @@ def ragged_case(gen, cin):
 def test_padding_invariance_eval_forward_and_gradients():
     gen = torch.Generator().manual_seed(3)
     clean, (x_p, pos_p, sup_p, idx_p), n, m = ragged_case(gen, cin=3)
-    layer_p = make_layer(3, 4, bias=True)
+    layer_p = make_lcp(3, 4, bias=True)
     layer_c = copy.deepcopy(layer_p)
     g = torch.randn(2, 4, 12, generator=gen, dtype=DT)
 
@@ -212,7 +193,7 @@ def test_padding_invariance_training_radius():
     distance, and each sample then equals its unpadded eval-mode run with the updated R."""
     gen = torch.Generator().manual_seed(4)
     clean, (x_p, pos_p, sup_p, idx_p), n, m = ragged_case(gen, cin=3)
-    layer = make_layer(3, 4, bias=True)
+    layer = make_lcp(3, 4, bias=True)
     out_p, radius = fkaconv(x_p, pos_p, sup_p, idx_p, lcp_weights(layer), lengths=n,
                             support_lengths=m, training=True)
 
@@ -254,7 +235,7 @@ def test_non_finite_points_inside_lengths_are_excluded_like_padding(training):
     idx_d = torch.cat([idx_d[:, :j], good[idx[:, :1]], idx_d[:, j:]], 1)
     rows = [i for i in range(M + 1) if i != j]
 
-    layer_d = make_layer(3, 4, bias=True)
+    layer_d = make_lcp(3, 4, bias=True)
     layer_c = copy.deepcopy(layer_d)
     ins_d = leaves(x_d, pos_d, sup_d)
     out_d, radius_d = fkaconv(*ins_d, idx_d, lcp_weights(layer_d), training=training)
@@ -287,7 +268,7 @@ def test_variable_neighbour_counts_match_hand_computed_renormalisation():
     pos = torch.cat([pos, torch.full((1, 3, 1), NAN, dtype=DT)], 2)
     idx[0, 0, 1:] = N
 
-    layer = make_layer(1, 1)
+    layer = make_lcp(1, 1)
     with torch.no_grad():
         layer.bn2.weight.zero_()
         layer.bn2.bias.fill_(1.0)  # h2 == 1 on every valid entry
@@ -313,7 +294,7 @@ def test_single_valid_entry_gives_affine_bias_and_empty_cloud_gives_zero():
     idx[0] = -1
     idx[0, 0, 2] = 7  # sample 0: one valid entry (support 0, neighbour 7)
     lengths = torch.tensor([10, 0])  # sample 1: empty cloud
-    layer = make_layer(cin, cout, bias=True)
+    layer = make_lcp(cin, cout, bias=True)
     ins = leaves(x, pos, sup)
     out, radius = fkaconv(*ins, idx, lcp_weights(layer), lengths=lengths, training=True)
     out.square().sum().backward()
@@ -345,7 +326,7 @@ def test_single_valid_entry_gives_affine_bias_and_empty_cloud_gives_zero():
 @pytest.mark.parametrize("N, K", [(0, 4), (10, 0)])
 def test_degenerate_sizes_give_zeros(N, K):
     """No input point at all (N = 0, e.g. a batch of images without points) or no neighbour slot."""
-    layer = make_layer(3, 4, bias=True)
+    layer = make_lcp(3, 4, bias=True)
     x = torch.randn(2, 3, N, dtype=DT, requires_grad=True)
     pos = torch.rand(2, 3, N, dtype=DT)
     sup = torch.rand(2, 3, 5, dtype=DT)
@@ -367,7 +348,7 @@ def small_masked_case():
     idx[0, 1, 3:] = -1
     idx[1, 2, 1:] = -1
     kw = {"lengths": torch.tensor([12, 10]), "support_lengths": torch.tensor([6, 5])}
-    return x, pos, sup, idx, kw, make_layer(cin, cout, bias=True, S=4)
+    return x, pos, sup, idx, kw, make_lcp(cin, cout, bias=True, S=4)
 
 
 @pytest.mark.parametrize("training", [False, True])
@@ -418,116 +399,3 @@ def test_input_errors():
         sample_support(pts[..., :2], 4)
     with pytest.raises(ValueError, match="sample_support: n must be"):
         sample_support(pts, -1)
-
-
-# --------------------------------------------------------------------------------------------------
-# sample_support
-
-METHODS = ["quantized", "random", "fps"]
-
-
-def ragged_points():
-    gen = torch.Generator().manual_seed(9)
-    pts = torch.rand(3, 200, 3, generator=gen, dtype=DT)
-    lengths = torch.tensor([200, 150, 7])
-    pts[0, 5, 1] = NAN
-    pts[0, 17] = INF
-    pts[1, 3, 2] = -INF
-    pts[1, 160:] = NAN  # padding
-    pts[2, 0, 0] = NAN  # cloud 2: 6 valid points
-    valid = torch.isfinite(pts).all(2) & (torch.arange(200) < lengths[:, None])
-    return pts, lengths, valid
-
-
-def coverage(points, chosen):
-    """Largest distance from a point of the cloud to its nearest chosen point."""
-    return float((points[:, None] - points[chosen][None]).norm(dim=2).amin(1).amax())
-
-
-@pytest.mark.parametrize("method", METHODS)
-def test_sample_support_valid_distinct_and_padded(method):
-    pts, lengths, valid = ragged_points()
-    n = 32
-    idx = sample_support(pts, n, lengths=lengths, method=method, seed=3)
-    assert idx.shape == (3, n) and idx.dtype == torch.int64
-    for b in range(3):
-        count = min(n, int(valid[b].sum()))
-        assert (idx[b, count:] == -1).all()
-        chosen = idx[b, :count]
-        assert (chosen >= 0).all() and valid[b, chosen].all()
-        assert len(set(chosen.tolist())) == count
-    assert count == 6 and set(idx[2, :6].tolist()) == set(valid[2].nonzero().flatten().tolist())
-    assert sample_support(pts, 0, lengths=lengths, method=method, seed=3).shape == (3, 0)
-
-
-@pytest.mark.parametrize("method", METHODS)
-def test_sample_support_is_deterministic_for_a_seed(method):
-    pts, lengths, _ = ragged_points()
-    a = sample_support(pts, 32, lengths=lengths, method=method, seed=5)
-    assert torch.equal(a, sample_support(pts, 32, lengths=lengths, method=method, seed=5))
-    assert not torch.equal(a, sample_support(pts, 32, lengths=lengths, method=method, seed=6))
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_quantized_first_round_takes_one_point_per_voxel(seed):
-    """With at least n occupied voxels of size diag / sqrt(n), the n picks lie in n distinct voxels
-    (a uniform random pick of 27 among ~47-point voxels of a 4^3 grid almost surely collides)."""
-    gen = torch.Generator().manual_seed(10)
-    pts = 0.1 + 0.9 * torch.rand(1, 3000, 3, generator=gen, dtype=DT)
-    n = 27
-    idx = sample_support(pts, n, seed=seed)[0]
-    voxel = float((pts[0].amax(0) - pts[0].amin(0)).norm()) / n ** 0.5
-    keys = torch.trunc(pts[0, idx] / voxel)
-    assert len(set(map(tuple, keys.tolist()))) == n
-
-
-def test_quantized_truncates_keys_toward_zero_and_halves_the_voxel():
-    """Clusters near x = -0.3 and x = +0.3 (y, z > 0). With n = 2 or 3 the voxel size v exceeds
-    0.3, so truncation (not floor) gives both clusters the key 0: round 1 picks one point, and with
-    n = 2 the second pick (round 2) can come from the same cluster. With n = 3, round 2 runs at v / 2,
-    where the clusters have keys -1 and 1, so it picks one point of each: both clusters, always."""
-    gen = torch.Generator().manual_seed(11)
-    pts = 0.05 + 0.01 * torch.rand(1, 200, 3, generator=gen, dtype=DT)
-    pts[0, :100, 0] -= 0.35
-    pts[0, 100:, 0] += 0.25
-
-    def clusters(n, seed):
-        return {int(i) // 100 for i in sample_support(pts, n, seed=seed)[0]}
-
-    assert any(len(clusters(2, s)) == 1 for s in range(20))
-    assert all(len(clusters(3, s)) == 2 for s in range(20))
-
-
-def test_quantized_fills_n_with_duplicates_and_coincident_points():
-    gen = torch.Generator().manual_seed(12)
-    distinct = torch.rand(40, 3, generator=gen, dtype=DT)
-    pts = distinct.repeat(5, 1)[None]  # 40 positions, 5 copies each
-    idx = sample_support(pts, 100, seed=0)[0]
-    assert len(set(idx.tolist())) == 100 and (idx >= 0).all()
-
-    same = torch.full((1, 50, 3), 0.7, dtype=DT)  # zero bounding box
-    idx = sample_support(same, 10, seed=0)[0]
-    assert len(set(idx.tolist())) == 10 and (idx >= 0).all()
-    idx = sample_support(same, 4, lengths=torch.tensor([1]), seed=0)[0]
-    assert idx.tolist() == [0, -1, -1, -1]
-
-
-@pytest.mark.parametrize("method", ["quantized", "fps"])
-def test_sample_support_covers_both_clusters(method):
-    gen = torch.Generator().manual_seed(13)
-    pts = torch.rand(1, 1000, 3, generator=gen, dtype=DT)
-    pts[0, 900:] += 10.0  # small far cluster: 10% of the points
-    for seed in range(10):
-        idx = sample_support(pts, 8, method=method, seed=seed)[0]
-        assert (idx < 900).any() and (idx >= 900).any(), seed
-
-
-@pytest.mark.parametrize("method", METHODS)
-def test_sample_support_covers_space_better_than_first_points(method):
-    gen = torch.Generator().manual_seed(14)
-    pts = torch.rand(2000, 3, generator=gen, dtype=DT)
-    pts = pts[pts[:, 0].argsort()]
-    n = 64
-    first = coverage(pts, torch.arange(n))
-    chosen = sample_support(pts[None], n, method=method, seed=0)[0]
-    assert coverage(pts, chosen) < 0.5 * first
