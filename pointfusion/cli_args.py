@@ -7,6 +7,8 @@ Each check raises :class:`UsageError` (exit status 2) or :class:`DataError` (1) 
 """
 from __future__ import annotations
 
+import argparse
+
 import contextlib
 import sys
 from pathlib import Path
@@ -200,3 +202,15 @@ def _depth_options(p) -> None:
                    help="stored depth values meaning 'no measurement' besides 0, comma-separated, or 'none' "
                         "(default 65535, Kinect's and 7-Scenes' code)")
 
+
+def _max_side_arg(text: str):
+    """--max-side of predict and eval: 'auto', 0 (full size) or an integer >= 8."""
+    if text == "auto":
+        return text
+    try:
+        side = int(text)
+    except ValueError:
+        side = -1
+    if side < 0 or 0 < side < 8:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto', 0 (full size) or an integer >= 8")
+    return side

@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .cli_args import (DataError, UsageError, _about, _depth_options, _depth_rule, _device_arg, _intrinsics_arg,
-                       _list_arg, _load_checkpoint, _out_dir_arg, _size_arg)
+                       _list_arg, _load_checkpoint, _max_side_arg, _out_dir_arg, _size_arg)
 
 
 def add_eval_parser(sub) -> None:
@@ -38,6 +38,9 @@ def add_eval_parser(sub) -> None:
     e.add_argument("--device", help="model device (default CUDA when available)")
     e.add_argument("--out", default="eval_out", help="output folder (default eval_out)")
     e.add_argument("--progress", action="store_true", help="one line per frame on stderr")
+    e.add_argument("--max-side", dest="max_side", type=_max_side_arg, default="auto",
+                   help="the model's working resolution, as for predict (default auto: the side the checkpoint was "
+                        "trained at; 0 = full size)")
     e.set_defaults(func=_eval)
 
 
@@ -75,7 +78,8 @@ def _eval(args) -> int:
     baselines = [] if args.no_baselines else (_list_arg(args.baselines) if args.baselines else None)
     with _about("--data", args.data):
         results = evaluate(model, frames, counts=counts, patterns=patterns, baselines=baselines,
-                           protocol=protocol, seed=args.seed, progress=args.progress)
+                           protocol=protocol, seed=args.seed, progress=args.progress,
+                           max_side=args.max_side or None)
     results.update(data=args.data, checkpoint=str(ckpt_path) if ckpt_path else None)
     paths = write_report(results, out, title=f"Sparsity sweep on {args.data}")
     print(Path(paths["markdown"]).read_text())

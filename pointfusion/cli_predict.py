@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .cli_args import (DataError, UsageError, _about, _depth_options, _depth_rule, _device_arg, _file_arg,
-                       _intrinsics_arg, _load_checkpoint, _note, _out_dir_arg)
+                       _intrinsics_arg, _load_checkpoint, _max_side_arg, _note, _out_dir_arg)
 
 _DEFAULT_MAX_SIDE = 320  # = pointfusion.inference.DEFAULT_MAX_SIDE (not imported: --help must not load torch)
 
@@ -28,10 +28,10 @@ def add_predict_parser(sub) -> None:
     p.add_argument("--depth-intrinsics", dest="depth_intrinsics",
                    help="sparse depth map of another camera/resolution than --image (ARKit 256x192 beside "
                         "1920x1440): its intrinsics; by default --intrinsics scaled to its size (same aspect ratio)")
-    p.add_argument("--max-side", dest="max_side", type=int, default=_DEFAULT_MAX_SIDE,
-                   help=f"the model runs with the image's longer side at most this many pixels, the depth is "
-                        f"upsampled back edge-preserving (default {_DEFAULT_MAX_SIDE}: ~4 s, 0.6 GB for 1920x1440 "
-                        f"on 2 CPU cores; 0 = full size)")
+    p.add_argument("--max-side", dest="max_side", type=_max_side_arg, default="auto",
+                   help="the model runs with the image's longer side at most this many pixels and the result is "
+                        "upsampled back edge-preserving; default auto: the side the checkpoint was trained at "
+                        f"(else {_DEFAULT_MAX_SIDE}); 0 = full size")
     p.add_argument("--colmap-image", dest="colmap_image", help="image name in the COLMAP model (default: --image's "
                                                                "file name)")
     p.add_argument("--calib", help="KITTI calibration file for a velodyne .bin (its P2 gives the intrinsics)")
@@ -97,8 +97,6 @@ def _predict(args) -> int:
     out = _out_dir_arg(args.out, "predict")
     device = _device_arg(args.device, "predict") if args.device else \
         torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if args.max_side is not None and args.max_side != 0 and args.max_side < 8:
-        raise UsageError(f"pointfusion predict: --max-side {args.max_side}: must be >= 8 (0 = full size)")
     K = _intrinsics_arg(args.intrinsics, "predict") if args.intrinsics else None
     with _about("--image", args.image):
         rgb = data.read_rgb(image)

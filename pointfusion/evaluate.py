@@ -26,7 +26,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -193,7 +193,8 @@ def _uvz(points: Tensor, K: Tensor) -> np.ndarray:
 def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFAULT_COUNTS,
              patterns: Sequence[str] = DEFAULT_PATTERNS, baselines: Optional[Sequence[str]] = None,
              protocol: str = "nyu", seed: int = 0, device: Optional[torch.device] = None,
-             model_name: str = "pointfusion", progress: bool = False) -> dict:
+             model_name: str = "pointfusion", progress: bool = False,
+             max_side: Union[int, str, None] = "auto") -> dict:
     """Runs the sweep.
 
     Args:
@@ -207,6 +208,9 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         device: where the model runs (default: the model's device).
         model_name: the model's row name in the results.
         progress: print one line per frame to stderr.
+        max_side: the model's working resolution, as :func:`pointfusion.predict` takes it (default ``"auto"``: the
+            side the checkpoint was trained at, so that the sweep measures what ``predict`` gives; None: full
+            size). See :func:`pointfusion.inference.run_model`.
 
     Returns:
         dict with ``protocol``, ``units``, ``frames``, ``counts``, ``patterns``, ``methods``, ``seconds`` (per method,
@@ -214,6 +218,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         None when the method had no answer on any frame).
     """
     from .baselines import BASELINES
+    from .inference import run_model, working_side
     from .metrics import MetricAccumulator
     from .training.data import mix_seed
 
@@ -227,6 +232,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
     if not methods:
         raise ValueError("pointfusion eval: nothing to evaluate (no model and no baseline)")
     if model is not None:
+        working_side(model, max_side)  # a bad max_side fails before the sweep
         model.eval()
         device = device or next(model.parameters()).device
     new_acc = MetricAccumulator.kitti if protocol == "kitti" else MetricAccumulator.nyu
@@ -246,7 +252,8 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
                 pts = _points(pattern, frame, int(n), mix_seed(seed, i, pi, int(n)))
                 if model is not None:
                     t0 = time.perf_counter()
-                    out = model(frame["rgb"][None].to(device), pts[None].to(device), K[None].to(device))
+                    out = run_model(model, frame["rgb"][None].to(device), pts[None].to(device), K[None].to(device),
+                                    max_side=max_side)
                     pred = out["depth"].float().cpu()
                     seconds[model_name] += time.perf_counter() - t0
                     acc[pattern][model_name][n].update(pred, gt[None])
@@ -278,7 +285,8 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
                 metrics[p][m][str(n)] = dict(vals, n_images=r["n_images"], n_na=n_na[p][m][n])
     return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
             "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
-            "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": metrics}
+            "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": metrics,
+            "max_side": max_side, "model_side": working_side(model, max_side) if model is not None else None}
 
 
 def _fmt(v: Optional[float], digits: int) -> str:

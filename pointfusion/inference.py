@@ -7,10 +7,13 @@ integer coordinates (subtract 0.5 from cx, cy given in COLMAP's convention). Any
 internally and crops back). The depth comes back in the points' unit (metres with no points: the model then
 predicts from the image alone).
 
-Large images: the model runs at a working resolution whose longer side is at most ``max_side`` pixels
-(:data:`DEFAULT_MAX_SIDE`, chosen by measurement: about 4 s and 0.5 GB for the default model on 2 CPU cores, and
-close to the 228 x 304 it was trained at), and the depth comes back to the input size by joint bilateral
-upsampling guided by the full-resolution image (:func:`upsample_depth`), which keeps depth edges on colour edges.
+Large images: the model runs at a working resolution whose longer side is at most ``max_side`` pixels. The
+default, ``"auto"``, is the longer side of the images the checkpoint was trained on (the scale its convolutions
+learnt; :data:`DEFAULT_MAX_SIDE` for a model that does not record it): on the real frames of docs/results.md this
+measured better than full resolution, and it is much cheaper. Back at the input size (:func:`run_model`), the fill
+model's correction (log depth minus log fill) is upsampled and applied to the fill computed at full resolution, so
+the points' detail is kept; other models' depth is upsampled. Both upsamplings are joint bilateral, guided by the
+full-resolution image (:func:`upsample_depth`), which keeps edges on colour edges.
 
 Shipped checkpoints live in ``pointfusion/weights/<name>/`` (see :data:`SHIPPED`); ``checkpoint=None`` uses
 ``"pointfusion"`` if shipped, else ``"pointfusion-small"``.
@@ -31,12 +34,14 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from . import checkpoint as ckpt
+from . import ops
 
-__all__ = ["Prediction", "predict", "load_model", "SHIPPED", "default_checkpoint", "upsample_depth",
-           "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
+__all__ = ["Prediction", "predict", "run_model", "working_side", "load_model", "SHIPPED", "default_checkpoint",
+           "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
 
 DEFAULT_MAX_SIDE = 320
-"""Default working resolution of :func:`predict` (longer side, pixels); see the module docstring."""
+"""Working resolution (longer side, pixels) of ``max_side="auto"`` for a model that does not record the size it was
+trained at (:func:`load_model` records it as ``model.trained_image_size``); see the module docstring."""
 
 
 class InputWarning(UserWarning):
@@ -128,7 +133,19 @@ def load_model(name_or_path: Union[str, Path, None] = None, *, device: Union[str
         raise ckpt.CheckpointError(f"checkpoint {d}: weights do not match the architecture in its model_config: "
                                    f"missing {missing[:5]}{'...' if len(missing) > 5 else ''}, unexpected "
                                    f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''}")
+    model.trained_image_size = _trained_image_size(d)
     return model.to(_device(device)).eval()
+
+
+def _trained_image_size(d: Path) -> Optional[tuple]:
+    """(H, W) of the training images from the checkpoint's config.json, None when it does not say."""
+    import json
+
+    try:
+        h, w = (int(v) for v in json.loads((d / "config.json").read_text())["data"]["image_size"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return (h, w) if h > 0 and w > 0 else None
 
 
 def _device(device) -> torch.device:
@@ -291,9 +308,79 @@ def upsample_depth(depth: Tensor, guide_lo: Tensor, guide: Tensor, *, others=(),
     return out[0] if not others else tuple(out)
 
 
+def _check_max_side(max_side, who: str) -> None:
+    if max_side == "auto" or max_side is None:
+        return
+    if isinstance(max_side, bool) or not isinstance(max_side, int) or max_side < 0 or 0 < max_side < 8:
+        raise ValueError(f"{who}: max_side must be 'auto', an integer >= 8, or None / 0 for full size, got "
+                         f"{max_side!r}")
+
+
+def working_side(model: nn.Module, max_side: Union[int, str, None]) -> Optional[int]:
+    """The longer side, in pixels, that :func:`run_model` runs ``model`` at for ``max_side``; None: full size."""
+    _check_max_side(max_side, "pointfusion.run_model")
+    if max_side == "auto":
+        size = getattr(model, "trained_image_size", None)
+        return max(size) if size else DEFAULT_MAX_SIDE
+    return max_side or None
+
+
+@torch.no_grad()
+def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor, *,
+              max_side: Union[int, str, None] = "auto", lengths: Optional[Tensor] = None) -> dict:
+    """A Point-Fusion model at its working resolution, the result back at the input's.
+
+    The image is area-downsampled so that its longer side is :func:`working_side` (the intrinsics with it) and
+    the model runs there. For the fill model, the correction it made, log(depth) - log(fill) at the working
+    resolution, is upsampled and applied to :func:`pointfusion.ops.densify` of the points at the input
+    resolution (the model's sectors), so the fill's full-resolution detail around every point is kept; for other
+    models, and samples without a point, the depth itself is upsampled. Upsampling: :func:`upsample_depth` (joint
+    bilateral, guided by ``rgb``). Images no larger than the working side run as they are.
+
+    Args:
+        model: :class:`pointfusion.models.PointFusion` (or a module with its forward and outputs).
+        rgb: [B, 3, H, W] float in [0, 1]. points: [B, N, 3] camera frame. intrinsics: [B, 3, 3] or [3, 3].
+        max_side: ``"auto"`` (the side the checkpoint was trained at, ``model.trained_image_size``, else
+            :data:`DEFAULT_MAX_SIDE`), an integer >= 8, or None / 0 (full size).
+        lengths: optional int64 [B], valid points per sample.
+
+    Returns:
+        dict with ``depth`` and ``confidence`` [B, 1, H, W] float32; on the CPU when upsampled (the bilateral
+        upsampling runs there), else on the model's device.
+    """
+    side = working_side(model, max_side)
+    B, _, H, W = rgb.shape
+    K = intrinsics.expand(B, 3, 3) if intrinsics.dim() == 2 else intrinsics
+    kw = {} if lengths is None else {"lengths": lengths}
+    if not side or max(H, W) <= side:
+        out = model(rgb, points, K, **kw)
+        return {"depth": out["depth"].float(), "confidence": out["confidence"].float()}
+    s = side / max(H, W)
+    h, w = max(1, round(H * s)), max(1, round(W * s))
+    rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
+    K_lo = torch.stack([_area_intrinsics(k, w / W, h / H) for k in K])
+    out = model(rgb_lo, points, K_lo, **kw)
+    depth_lo, conf_lo = out["depth"].float().cpu(), out["confidence"].float().cpu()
+    rgb_lo, rgb_hi = rgb_lo.float().cpu(), rgb.float().cpu()
+    fill_lo = out["fill"].float().cpu() if "fill" in out else None
+    if fill_lo is not None:
+        sectors = getattr(getattr(model, "config", None), "fill_sectors", 4)
+        fill = ops.densify(points.detach().float().cpu(), K.float().cpu(), (H, W), sectors=sectors,
+                           lengths=None if lengths is None else lengths.cpu()).depth
+    depth, conf = torch.empty(B, 1, H, W), torch.empty(B, 1, H, W)
+    for b in range(B):
+        if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((fill[b] > 0).all()):
+            corr = torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0])
+            corr, conf[b, 0] = upsample_depth(corr, rgb_lo[b], rgb_hi[b], others=(conf_lo[b, 0],))
+            depth[b, 0] = fill[b, 0] * torch.exp(corr)
+        else:  # the paper's network, or no point in this sample: the depth itself
+            depth[b, 0], conf[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb_hi[b], others=(conf_lo[b, 0],))
+    return {"depth": depth, "confidence": conf}
+
+
 @torch.no_grad()
 def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = None,
-            device: Union[str, torch.device, None] = None, max_side: Optional[int] = DEFAULT_MAX_SIDE,
+            device: Union[str, torch.device, None] = None, max_side: Union[int, str, None] = "auto",
             progress: Optional[Callable[[str], None]] = None) -> Prediction:
     """Dense depth for one image from sparse 3D points.
 
@@ -304,8 +391,9 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
         intrinsics: [3, 3] of this image, pixels, pixel centres at integer coordinates.
         checkpoint: checkpoint path (see :func:`load_model`), a shipped name, or None for the shipped default.
         device: default CUDA when available, else the CPU. The model is cached between calls.
-        max_side: the model runs on the image resized so that its longer side is at most this (None or 0: at
-            full size); the depth is brought back to H x W by :func:`upsample_depth`.
+        max_side: the model runs on the image resized so that its longer side is at most this: ``"auto"`` (the
+            side the checkpoint was trained at), an integer >= 8, or None / 0 (full size); the result comes back
+            to H x W as :func:`run_model` says.
         progress: called with a short message at each stage (e.g. ``print``), for long runs.
 
     Returns:
@@ -322,10 +410,7 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     problem = check_intrinsics(K.double().numpy(), (H, W))
     if problem:
         raise ValueError(f"pointfusion.predict: {problem}")
-    if max_side is not None and (isinstance(max_side, bool) or not isinstance(max_side, int) or max_side < 0
-                                 or 0 < max_side < 8):
-        raise ValueError(f"pointfusion.predict: max_side must be an integer >= 8 (or None / 0 for full size), "
-                         f"got {max_side!r}")
+    _check_max_side(max_side, "pointfusion.predict")
     usable = torch.isfinite(pts).all(1) & (pts[:, 2] > 0)
     if len(pts) and not bool(usable.any()):
         warnings.warn(f"none of the {len(pts)} points is usable (all non-finite or behind the camera, z <= 0): "
@@ -346,23 +431,14 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     dev = _device(device)
     model = _cached_model(checkpoint, dev)
     note = progress or (lambda msg: None)
-    img_run, K_run = img, K
-    if max_side and max(H, W) > max_side:
-        s = max_side / max(H, W)
-        h, w = max(1, round(H * s)), max(1, round(W * s))
-        img_run = F.interpolate(img[None], size=(h, w), mode="area")[0]
-        K_run = _area_intrinsics(K, w / W, h / H)
-        note(f"model at {w}x{h} (input {W}x{H}, --max-side {max_side}), {int(usable.sum())} points")
-    else:
+    side = working_side(model, max_side)
+    if not side or max(H, W) <= side:
         note(f"model at {W}x{H}, {int(usable.sum())} points")
-    t0 = time.perf_counter()
-    out = model(img_run[None].to(dev), pts[None].to(dev), K_run[None].to(dev))
-    depth, conf = out["depth"][0, 0].float().cpu(), out["confidence"][0, 0].float().cpu()
-    if img_run is not img:
-        t1 = time.perf_counter()
-        note(f"model {t1 - t0:.1f} s; upsampling the depth to {W}x{H} (joint bilateral)")
-        depth, conf = upsample_depth(depth, img_run, img, others=(conf,))
-        note(f"upsampling {time.perf_counter() - t1:.1f} s")
     else:
-        note(f"model {time.perf_counter() - t0:.1f} s")
+        w, h = max(1, round(W * side / max(H, W))), max(1, round(H * side / max(H, W)))
+        note(f"model at {w}x{h} (input {W}x{H}, max side {side}), {int(usable.sum())} points")
+    t0 = time.perf_counter()
+    out = run_model(model, img[None].to(dev), pts[None].to(dev), K[None].to(dev), max_side=side)
+    depth, conf = out["depth"][0, 0].float().cpu(), out["confidence"][0, 0].float().cpu()
+    note(f"model and upsampling {time.perf_counter() - t0:.1f} s")
     return Prediction(depth=depth.numpy(), confidence=conf.numpy())

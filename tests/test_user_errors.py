@@ -281,7 +281,7 @@ def test_predict_progress_working_resolution_and_file_modes(tmp_path, capsys, ti
     finally:
         os.umask(old)
     assert code == 0, err
-    assert "model at 64x48 (input 640x480, --max-side 64)" in err and "upsampling" in err
+    assert "model at 64x48 (input 640x480, max side 64)" in err and "upsampling" in err
     files = sorted((tmp_path / "o").iterdir())
     assert len(files) == 5 and not any(f.name.endswith(".tmp") for f in files)
     for f in files:
@@ -361,7 +361,7 @@ def test_predict_max_side_returns_the_input_size(tiny_checkpoint):
     small = pointfusion.predict(rgb, pts, K, checkpoint=tiny_checkpoint, device="cpu", max_side=80)
     assert small.depth.shape == small.confidence.shape == (480, 640)
     assert np.isfinite(small.depth).all() and (small.depth > 0).all()
-    with pytest.raises(ValueError, match="max_side must be an integer >= 8"):
+    with pytest.raises(ValueError, match="max_side must be .auto., an integer >= 8"):
         pointfusion.predict(rgb, pts, K, checkpoint=tiny_checkpoint, device="cpu", max_side=3)
 
 

@@ -1,0 +1,106 @@
+"""pointfusion.inference.run_model: the model at its working resolution, the result back at the input's."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from tiny_model import REAL, tiny_checkpoint  # noqa: E402,F401
+
+import pointfusion  # noqa: E402
+from pointfusion import ops  # noqa: E402
+from pointfusion.inference import DEFAULT_MAX_SIDE, run_model, upsample_depth, working_side  # noqa: E402
+from pointfusion.models import PointFusion  # noqa: E402
+
+
+def _frame(H=48, W=64, n=40, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.rand(1, 3, H, W, generator=g)
+    K = torch.tensor([[50.0, 0, (W - 1) / 2], [0, 50.0, (H - 1) / 2], [0, 0, 1]])
+    uv = torch.rand(n, 2, generator=g) * torch.tensor([W - 1.0, H - 1.0])
+    z = 1 + 3 * torch.rand(n, generator=g)
+    pts = torch.stack([(uv[:, 0] - K[0, 2]) * z / 50, (uv[:, 1] - K[1, 2]) * z / 50, z], 1)
+    return rgb, pts[None], K
+
+
+def test_untrained_fill_model_gives_the_full_resolution_fill():
+    # the residual heads start at zero, so the correction is 0 and the result is the fill at the input's size,
+    # not the fill of the working resolution upsampled
+    torch.manual_seed(0)
+    model = PointFusion(width=0.125).eval()
+    rgb, pts, K = _frame()
+    out = run_model(model, rgb, pts, K, max_side=32)
+    fill = ops.densify(pts, K, (48, 64), sectors=model.config.fill_sectors).depth
+    assert out["depth"].shape == out["confidence"].shape == (1, 1, 48, 64)
+    torch.testing.assert_close(out["depth"], fill, rtol=1e-5, atol=0)
+
+
+def test_paper_model_depth_is_upsampled_from_the_working_resolution():
+    torch.manual_seed(0)
+    model = PointFusion.paper(width=0.125).eval()
+    rgb, pts, K = _frame()
+    out = run_model(model, rgb, pts, K, max_side=32)
+    lo = torch.nn.functional.interpolate(rgb, size=(24, 32), mode="area")
+    K_lo = K.clone()
+    K_lo[0] *= 0.5
+    K_lo[1] *= 0.5
+    K_lo[0, 2] = (K[0, 2] + 0.5) * 0.5 - 0.5
+    K_lo[1, 2] = (K[1, 2] + 0.5) * 0.5 - 0.5
+    K_lo[2, 2] = 1
+    ref = model(lo, pts, K_lo[None])
+    want, want_conf = upsample_depth(ref["depth"][0, 0], lo[0], rgb[0], others=(ref["confidence"][0, 0],))
+    torch.testing.assert_close(out["depth"][0, 0], want, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(out["confidence"][0, 0], want_conf, rtol=1e-4, atol=1e-5)
+
+
+def test_small_images_and_full_size_run_as_they_are():
+    torch.manual_seed(0)
+    model = PointFusion(width=0.125).eval()
+    rgb, pts, K = _frame()
+    direct = model(rgb, pts, K[None])["depth"]
+    for side in (64, 100, None, 0):
+        torch.testing.assert_close(run_model(model, rgb, pts, K, max_side=side)["depth"], direct)
+
+
+def test_samples_without_points_fall_back_to_the_depth():
+    torch.manual_seed(0)
+    model = PointFusion(width=0.125).eval()
+    rgb, pts, K = _frame()
+    both = torch.cat([pts, pts])
+    out = run_model(model, torch.cat([rgb, rgb]), both, K, max_side=32, lengths=torch.tensor([40, 0]))
+    assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
+    fill = ops.densify(pts, K, (48, 64), sectors=model.config.fill_sectors).depth
+    torch.testing.assert_close(out["depth"][:1], fill, rtol=1e-5, atol=0)
+
+
+def test_working_side_auto_and_errors():
+    model = PointFusion(width=0.125)
+    assert working_side(model, "auto") == DEFAULT_MAX_SIDE
+    model.trained_image_size = (96, 128)
+    assert working_side(model, "auto") == 128
+    assert working_side(model, 200) == 200 and working_side(model, None) is None and working_side(model, 0) is None
+    for bad in (3, -1, True, 2.5, "big"):
+        with pytest.raises(ValueError, match=r"pointfusion.run_model: max_side must be 'auto', an integer >= 8"):
+            working_side(model, bad)
+
+
+@REAL
+def test_load_model_records_the_training_image_size(tiny_checkpoint):
+    model = pointfusion.load_model(tiny_checkpoint, device="cpu")
+    assert model.trained_image_size == (32, 40)
+    assert working_side(model, "auto") == 40
+
+
+@REAL
+def test_cli_max_side_values(tiny_checkpoint, tmp_path, capsys):
+    from pointfusion.cli import main
+
+    for bad in ("3", "-2", "abc"):
+        with pytest.raises(SystemExit) as e:
+            main(["eval", "--data", "synthetic", "--samples", "1", "--max-side", bad, "--out", str(tmp_path)])
+        assert e.value.code == 2
+        assert f"argument --max-side: '{bad}': expected 'auto', 0 (full size) or an integer >= 8" in \
+            capsys.readouterr().err
