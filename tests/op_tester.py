@@ -18,10 +18,15 @@ and pytest collects these checks from it (each skips where the spec gives it not
 - ``test_compile_fullgraph[device]``: ``torch.compile(fullgraph=True)``, static and dynamic shapes, equal to eager.
 - ``test_cpu_cuda_parity[dtype]``: the same samples on CPU and CUDA (skips without CUDA).
 - ``test_errors[case]`` and ``test_fake_kernel_errors[case]``: every error message of the raw op, of the public
-  wrapper, and of the fake kernel (its twin under FakeTensorMode; cases that read values are left to the C++).
+  wrapper, and of the fake kernel (its twin under FakeTensorMode; cases that read values, or that only one
+  backend's kernels check, are left to the kernels).
 
 The op-specific tests (hand-computed values, ties, edge cases, properties) stay as plain functions next to it.
 An op whose value tests are its own subclasses :class:`OpErrorTester` instead: registration and error messages.
+A public entry composed in Python of other ops, with no dispatcher op of its own (``pointfusion.ops.fkaconv``
+over ``fkaconv_stats`` and ``fkaconv_aggregate``), is a ``composite`` spec: its errors run through
+``error_call``, eagerly and on fake tensors (its shape, dtype and device checks must not read values, or
+torch.compile could not trace them), and ``also_registered`` names the ops whose kernels it needs.
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ from typing import Any, Callable, Iterable, Optional, Sequence
 
 import pytest
 import torch
+from torch.utils._pytree import tree_map_only
 
 import pointfusion
 
@@ -52,12 +58,21 @@ class Sample:
 class ErrorCase:
     """One error of the raw op: ``args()`` builds its arguments; ``exc`` and ``msg`` (a regex searched after
     ``"pointfusion::<op>: "``) are what it must raise. ``reads_values``: the check reads tensor values (the CPU
-    kernel runs it, the fake kernel cannot), so it is not expected of the fake kernel."""
+    kernel runs it, the fake kernel cannot), so it is not expected of the fake kernel. ``backend_only``: a limit
+    of one backend's kernels (e.g. the CPU kernels' largest S), which the fake kernel does not check either.
+    The arguments may hold tensors inside lists, tuples and dicts (a weights dict); the fake test converts them
+    all."""
 
     args: Callable[[], tuple]
     exc: type
     msg: str
     reads_values: bool = False
+    backend_only: bool = False
+
+    @property
+    def fake(self) -> bool:
+        """Whether the fake kernel raises it too."""
+        return not (self.reads_values or self.backend_only)
 
     def __repr__(self) -> str:  # the test id
         return self.msg
@@ -107,8 +122,13 @@ class OpSpec:
         parity_compare: ``parity_compare(cuda_out, cpu_out, sample)`` (default ``compare``).
         errors: the error cases of the raw op.
         error_call: ``error_call(*raw_args)`` calls the public wrapper with the raw op's arguments, so each error
-            case is also checked through it (None: raw op only).
+            case is also checked through it (None: raw op only). For a composite, the entry itself.
         kernels: dispatch keys that must have a kernel (CUDA is added when a GPU is present).
+        composite: ``name`` is a public entry composed in Python of other ops, with no
+            ``torch.ops.pointfusion.<name>`` (its checks raise ``pointfusion::<name>: ...`` all the same): the error
+            cases run through ``error_call``, and their fake twins through it on fake tensors.
+        also_registered: further dispatcher ops that must have the same kernels: the op's private ops
+            (``_<name>_backward``) or, for a composite, the ops it runs.
     """
 
     name: str
@@ -131,10 +151,22 @@ class OpSpec:
     errors: Sequence[ErrorCase] = ()
     error_call: Optional[Callable] = None
     kernels: Sequence[str] = ("CPU", "Meta")
+    composite: bool = False
+    also_registered: Sequence[str] = ()
+
+    def __post_init__(self):
+        if self.composite and self.error_call is None:
+            raise ValueError(f"OpSpec {self.name}: a composite entry needs error_call (it has no raw op)")
 
     @property
     def op(self):
-        return getattr(torch.ops.pointfusion, self.name).default
+        """The raw op, ``torch.ops.pointfusion.<name>.default``; None for a composite entry."""
+        return None if self.composite else getattr(torch.ops.pointfusion, self.name).default
+
+    @property
+    def registered(self) -> list[str]:
+        """The dispatcher ops whose kernels ``test_kernels_registered`` checks."""
+        return ([] if self.composite else [self.name]) + [o for o in self.also_registered if o != self.name]
 
     @property
     def prefix(self) -> str:
@@ -158,38 +190,44 @@ class OpErrorTester:
         if "error_case" in metafunc.fixturenames:
             cases = list(spec.errors)
             if metafunc.function.__name__ == "test_fake_kernel_errors":
-                cases = [c for c in cases if not c.reads_values]
+                cases = [c for c in cases if c.fake]
             metafunc.parametrize("error_case", cases, ids=[repr(c) for c in cases])
 
     # ---- registration --------------------------------------------------------------------------------------------
     def test_kernels_registered(self):
         spec = self.spec
         keys = list(spec.kernels) + (["Autograd"] if spec.grad_args else []) + (["CUDA"] if HAS_CUDA else [])
-        for key in keys:
-            assert torch._C._dispatch_has_kernel_for_dispatch_key(f"pointfusion::{spec.name}", key), key
+        info = pointfusion.info()["ops"]
+        assert spec.registered, f"{spec.name}: no op to check"
+        for op in spec.registered:
+            for key in keys:
+                assert torch._C._dispatch_has_kernel_for_dispatch_key(f"pointfusion::{op}", key), (op, key)
+            assert "CPU" in info[op], op
         assert not pointfusion._config.reference_requested()
-        assert "CPU" in pointfusion.info()["ops"][spec.name]
 
     # ---- error messages: the raw op, the wrapper, the fake kernel ----------------------------------------------------
     def test_errors(self, error_case):
         spec = self.spec
         args = error_case.args()
-        with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
-            spec.op(*args)
+        if spec.op is not None:
+            with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
+                spec.op(*args)
         if spec.error_call is not None:
             with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
                 spec.error_call(*args)
 
     def test_fake_kernel_errors(self, error_case):
-        # the fake kernel (torch.compile / meta) raises the same errors as the C++ checks
+        # the fake kernel (torch.compile / meta) raises the same errors as the C++ checks; a composite entry's
+        # Python checks raise theirs on fake tensors too (they read no values)
         from torch._subclasses.fake_tensor import FakeTensorMode
 
         spec = self.spec
         args = error_case.args()
+        call = spec.op if spec.op is not None else spec.error_call
         with FakeTensorMode() as mode:
-            fake = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
+            fake = tree_map_only(torch.Tensor, mode.from_tensor, args)
             with pytest.raises(error_case.exc, match=spec.prefix + error_case.msg):
-                spec.op(*fake)
+                call(*fake)
 
 
 class OpTester(OpErrorTester):
