@@ -8,6 +8,7 @@ import json
 import os
 import signal
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -314,6 +315,16 @@ def test_resume_without_training_state_warns(tmp_path):
     with pytest.warns(RuntimeWarning, match="no training state"):
         tr, s = run(make_cfg(tmp_path, "max_steps=2", "checkpoint.training_state=false"), resume=tmp_path)
     assert s["step"] == 2
+
+
+def test_resume_in_a_later_epoch_does_not_warn_about_the_scheduler(tmp_path):
+    # catching the per-epoch scheduler up before the run's first optimizer step is meant: no torch warning
+    run(make_cfg(tmp_path, "max_steps=5", "checkpoint.training_state=false"))  # step 5 is in epoch 1
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        tr, s = run(make_cfg(tmp_path, "max_steps=6", "checkpoint.training_state=false"), resume=tmp_path)
+    assert s["step"] == 6 and tr.epoch == 1
+    assert not [w for w in seen if "lr_scheduler.step()" in str(w.message)], [str(w.message) for w in seen]
 
 
 class _SignalAt(StandInStream):

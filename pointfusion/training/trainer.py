@@ -216,8 +216,11 @@ class Trainer:
 
     def _sync_epoch(self) -> None:
         """Steps the per-epoch scheduler up to the epoch of the next step."""
-        while self.scheduler.last_epoch < self.epoch:
-            self.scheduler.step()
+        with warnings.catch_warnings():
+            # catching up after a resume steps it before this run's first optimizer.step(): meant, not a misuse
+            warnings.filterwarnings("ignore", message=r"Detected call of `lr_scheduler.step\(\)` before")
+            while self.scheduler.last_epoch < self.epoch:
+                self.scheduler.step()
 
     # ---- validation ------------------------------------------------------------------------------------------
     @torch.no_grad()
