@@ -345,7 +345,8 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
         lengths: optional int64 [B], valid points per sample.
 
     Returns:
-        dict with ``depth`` and ``confidence`` [B, 1, H, W] float32; on the CPU when upsampled (the bilateral
+        dict with ``depth`` and ``confidence`` [B, 1, H, W] float32 and, for the fill model, ``fill`` [B, 1, H, W]
+        (the fill at the input's size, 0 where a sample has no point); on the CPU when upsampled (the bilateral
         upsampling runs there), else on the model's device.
     """
     side = working_side(model, max_side)
@@ -354,7 +355,10 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     kw = {} if lengths is None else {"lengths": lengths}
     if not side or max(H, W) <= side:
         out = model(rgb, points, K, **kw)
-        return {"depth": out["depth"].float(), "confidence": out["confidence"].float()}
+        result = {"depth": out["depth"].float(), "confidence": out["confidence"].float()}
+        if "fill" in out:
+            result["fill"] = out["fill"].float()
+        return result
     s = side / max(H, W)
     h, w = max(1, round(H * s)), max(1, round(W * s))
     rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
@@ -375,7 +379,10 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
             depth[b, 0] = fill[b, 0] * torch.exp(corr)
         else:  # the paper's network, or no point in this sample: the depth itself
             depth[b, 0], conf[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb_hi[b], others=(conf_lo[b, 0],))
-    return {"depth": depth, "confidence": conf}
+    result = {"depth": depth, "confidence": conf}
+    if fill_lo is not None:
+        result["fill"] = fill
+    return result
 
 
 @torch.no_grad()

@@ -21,18 +21,19 @@ import torch
 
 import pointfusion
 from pointfusion.evaluate import _points, open_frames
+from pointfusion.inference import run_model
 from pointfusion.training.data import mix_seed
 
 
 @torch.no_grad()
-def checks(model, frame, pts: torch.Tensor, device) -> dict:
+def checks(model, frame, pts: torch.Tensor, device, max_side="auto") -> dict:
     rgb = frame["rgb"][None].to(device)
     K = frame["intrinsics"].float()[None].to(device)
     gt = frame["depth"].float()[None].to(device)
     p = pts[None].to(device)
 
-    def run(q):
-        return model(rgb, q, K)
+    def run(q):  # what predict gives: the model at its working resolution (pointfusion.inference.run_model)
+        return {k: v.to(device) for k, v in run_model(model, rgb, q, K, max_side=max_side).items()}
 
     base = run(p)
     d = base["depth"]
@@ -74,6 +75,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--points", type=int, default=200)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--max-side", default="auto", type=lambda t: t if t == "auto" else int(t),
+                    help="the model's working resolution, as for pointfusion eval (default auto)")
     ap.add_argument("--out")
     a = ap.parse_args()
     frames, _ = open_frames(a.data, samples=a.samples, depth_scale=a.depth_scale, intrinsics=a.intrinsics)
@@ -82,13 +85,14 @@ def main() -> None:
     for i in range(len(frames)):
         f = frames[i]
         pts = _points("uniform", f, a.points, mix_seed(0, i, 0, a.points))
-        rows.append(checks(model, f, pts, a.device))
+        rows.append(checks(model, f, pts, a.device, a.max_side or None))
     keys = sorted({k for r in rows for k in r})
     summary = {}
     for k in keys:
         vals = [r[k] for r in rows if r.get(k) is not None]
         summary[k] = {"max": max(vals), "mean": sum(vals) / len(vals)} if vals else None
-    result = {"data": a.data, "frames": len(rows), "points": a.points, "checkpoint": a.checkpoint, "summary": summary}
+    result = {"data": a.data, "frames": len(rows), "points": a.points, "checkpoint": a.checkpoint,
+              "max_side": a.max_side, "summary": summary}
     print(json.dumps(result, indent=1))
     if a.out:
         from pointfusion.checkpoint import atomic_write_text

@@ -36,6 +36,7 @@ def test_untrained_fill_model_gives_the_full_resolution_fill():
     fill = ops.densify(pts, K, (48, 64), sectors=model.config.fill_sectors).depth
     assert out["depth"].shape == out["confidence"].shape == (1, 1, 48, 64)
     torch.testing.assert_close(out["depth"], fill, rtol=1e-5, atol=0)
+    torch.testing.assert_close(out["fill"], fill)
 
 
 def test_paper_model_depth_is_upsampled_from_the_working_resolution():
