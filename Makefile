@@ -9,6 +9,10 @@ BUILD_DEPS := "scikit-build-core>=0.10" "pybind11>=2.12" "cmake>=3.28" ninja
 TEST_DEPS := pytest hypothesis scipy expecttest pillow h5py
 # the demo's plot and progress bar (optional everywhere else)
 DEMO_DEPS := matplotlib tqdm
+# `make lint`'s tools (not needed to build or test); clang-format pinned: its output differs between versions
+LINT_DEPS := ruff clang-format==23.1.5
+CLANG_FORMAT ?= $(VENV)/bin/clang-format
+CSRC_FILES = $(shell find csrc -name '*.h' -o -name '*.cpp' -o -name '*.cu' -o -name '*.cuh')
 # training time of `make demo` when no small checkpoint is shipped
 DEMO_MINUTES ?= 3
 
@@ -39,6 +43,9 @@ bench: setup
 clean:
 	rm -rf build $(VENV) .pytest_cache .hypothesis demo_out runs/demo-small
 
-# Style: ruff (config in pyproject.toml; pip install ruff). Not part of `make test` so that CI needs no linter.
+# Style: ruff (config in pyproject.toml) and clang-format for csrc/ (.clang-format; fix with
+# `$(CLANG_FORMAT) -i FILE`). Install both with `$(PIP) install $(LINT_DEPS)`. Not part of `make test` so that CI
+# needs no linter.
 lint:
 	$(PY) -m ruff check .
+	$(CLANG_FORMAT) --dry-run --Werror $(CSRC_FILES)

@@ -19,13 +19,12 @@ void check_densify_inputs(const at::Tensor& uv, const at::Tensor& depth, const c
            uv.scalar_type());
   PF_CHECK(depth.dim() == 2 && depth.size(0) == uv.size(0) && depth.size(1) == uv.size(1), op,
            "depth must be [B, N] = [", uv.size(0), ", ", uv.size(1), "] like uv, got ", depth.sizes());
-  PF_CHECK(depth.scalar_type() == uv.scalar_type(), op, "uv and depth must have the same dtype, got ",
-           uv.scalar_type(), " and ", depth.scalar_type());
+  PF_CHECK(depth.scalar_type() == uv.scalar_type(), op, "uv and depth must have the same dtype, got ", uv.scalar_type(),
+           " and ", depth.scalar_type());
   PF_CHECK(depth.device() == uv.device(), op, "uv and depth must be on the same device, got ", uv.device(), " and ",
            depth.device());
   check_lengths(lengths, op, "lengths", uv.size(0), uv.device());
-  PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width,
-                 ")");
+  PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width, ")");
   PF_CHECK_VALUE(sectors == 1 || sectors == 4 || sectors == 8, op, "sectors must be 1, 4 or 8, got ", sectors);
   PF_CHECK_VALUE(std::isfinite(power) && power >= 0.0, op, "power must be a finite number >= 0, got ", power);
 }
@@ -39,9 +38,17 @@ DensifyArgs densify_args(const at::Tensor& uv, const at::Tensor& depth, const c1
   const at::ScalarType compute_type = in_type == at::kDouble ? at::kDouble : at::kFloat;
   const at::Tensor u = uv.to(compute_type).contiguous();
   const int64_t B = uv.size(0);
-  return DensifyArgs{B, uv.size(1), height, width, in_type, compute_type, u, depth.to(compute_type).contiguous(),
+  return DensifyArgs{B,
+                     uv.size(1),
+                     height,
+                     width,
+                     in_type,
+                     compute_type,
+                     u,
+                     depth.to(compute_type).contiguous(),
                      lengths.has_value() ? lengths->contiguous() : at::Tensor(),
-                     at::empty({B, 1, height, width}, u.options()), at::empty({B, 1, height, width}, u.options())};
+                     at::empty({B, 1, height, width}, u.options()),
+                     at::empty({B, 1, height, width}, u.options())};
 }
 
 const int64_t* DensifyArgs::lengths_ptr() const { return lengths.defined() ? lengths.data_ptr<int64_t>() : nullptr; }

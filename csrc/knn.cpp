@@ -6,8 +6,8 @@
 namespace pointfusion {
 
 void check_knn_inputs(const at::Tensor& queries, const at::Tensor& points,
-                      const c10::optional<at::Tensor>& queries_lengths,
-                      const c10::optional<at::Tensor>& points_lengths, int64_t k) {
+                      const c10::optional<at::Tensor>& queries_lengths, const c10::optional<at::Tensor>& points_lengths,
+                      int64_t k) {
   constexpr const char* op = "knn";
   PF_CHECK(queries.dim() == 3, op, "queries must be [B, M, D], got ", queries.sizes());
   PF_CHECK(points.dim() == 3, op, "points must be [B, N, D], got ", points.sizes());
@@ -18,8 +18,8 @@ void check_knn_inputs(const at::Tensor& queries, const at::Tensor& points,
   PF_CHECK(queries.size(2) >= 1, op, "point dimension D must be >= 1, got ", queries.size(2));
   PF_CHECK(at::isFloatingType(queries.scalar_type()), op, "queries must be a floating-point tensor, got ",
            queries.scalar_type());
-  PF_CHECK(queries.scalar_type() == points.scalar_type(), op,
-           "queries and points must have the same dtype, got ", queries.scalar_type(), " and ", points.scalar_type());
+  PF_CHECK(queries.scalar_type() == points.scalar_type(), op, "queries and points must have the same dtype, got ",
+           queries.scalar_type(), " and ", points.scalar_type());
   PF_CHECK(queries.device() == points.device(), op, "queries and points must be on the same device, got ",
            queries.device(), " and ", points.device());
   PF_CHECK_VALUE(k > 0, op, "k must be > 0, got ", k);

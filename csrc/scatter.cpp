@@ -24,8 +24,8 @@ void check_pix_values_cpu(const at::Tensor& pix, const char* op, int64_t P) {
   if (!pix.device().is_cpu() || pix.numel() == 0) return;
   const int64_t lo = pix.min().item<int64_t>();
   const int64_t hi = pix.max().item<int64_t>();
-  PF_CHECK_VALUE(lo >= -1 && hi < P, op, "pix must lie in [-1, H*W) = [-1, ", P, "), got values in [", lo, ", ",
-                 hi, "]");
+  PF_CHECK_VALUE(lo >= -1 && hi < P, op, "pix must lie in [-1, H*W) = [-1, ", P, "), got values in [", lo, ", ", hi,
+                 "]");
 }
 
 Reduce parse_scatter_reduce(c10::string_view reduce, const char* op) {
@@ -35,15 +35,14 @@ Reduce parse_scatter_reduce(c10::string_view reduce, const char* op) {
   return Reduce::Max;
 }
 
-void check_scatter_to_image_inputs(const at::Tensor& features, const at::Tensor& pix, int64_t height,
-                                   int64_t width, c10::string_view reduce) {
+void check_scatter_to_image_inputs(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
+                                   c10::string_view reduce) {
   constexpr const char* op = "scatter_to_image";
   PF_CHECK(features.dim() == 3, op, "features must be [B, C, N], got ", features.sizes());
   PF_CHECK(at::isFloatingType(features.scalar_type()), op, "features must be a floating-point tensor, got ",
            features.scalar_type());
   check_pix(pix, op, features.size(0), features.size(2), features.device());
-  PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width,
-                 ")");
+  PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width, ")");
   parse_scatter_reduce(reduce, op);
 }
 
@@ -57,8 +56,8 @@ void check_scatter_to_image_backward_inputs(const at::Tensor& grad_out, const at
   if (parse_scatter_reduce(reduce, op) != Reduce::Max) return;
   PF_CHECK(features.has_value() && out.has_value(), op, "reduce='max' needs features and out");
   const int64_t B = grad_out.size(0), C = grad_out.size(1), N = pix.size(1);
-  PF_CHECK(features->sizes() == at::IntArrayRef({B, C, N}), op, "features must be [B, C, N] = [", B, ", ", C,
-           ", ", N, "], got ", features->sizes());
+  PF_CHECK(features->sizes() == at::IntArrayRef({B, C, N}), op, "features must be [B, C, N] = [", B, ", ", C, ", ", N,
+           "], got ", features->sizes());
   PF_CHECK(out->sizes() == grad_out.sizes(), op, "out must be ", grad_out.sizes(), " like grad_out, got ",
            out->sizes());
   PF_CHECK(features->scalar_type() == grad_out.scalar_type() && out->scalar_type() == grad_out.scalar_type(), op,
@@ -83,8 +82,7 @@ void check_gather_from_image_backward_inputs(const at::Tensor& grad_out, const a
   PF_CHECK(grad_out.dim() == 3 && at::isFloatingType(grad_out.scalar_type()), op,
            "grad_out must be a floating-point [B, C, N], got ", grad_out.scalar_type(), " ", grad_out.sizes());
   check_pix(pix, op, grad_out.size(0), grad_out.size(2), grad_out.device());
-  PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width,
-                 ")");
+  PF_CHECK_VALUE(height > 0 && width > 0, op, "image_size (H, W) must be positive, got (", height, ", ", width, ")");
 }
 
 // ---- entries and kernel arguments (scatter_args.h) -------------------------------------------------------------
@@ -98,9 +96,8 @@ Reduce scatter_to_image_entry(const at::Tensor& features, const at::Tensor& pix,
 }
 
 Reduce scatter_to_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix,
-                                       const c10::optional<at::Tensor>& features,
-                                       const c10::optional<at::Tensor>& out, c10::string_view reduce,
-                                       c10::DeviceType backend) {
+                                       const c10::optional<at::Tensor>& features, const c10::optional<at::Tensor>& out,
+                                       c10::string_view reduce, c10::DeviceType backend) {
   constexpr const char* op = "_scatter_to_image_backward";
   check_scatter_to_image_backward_inputs(grad_out, pix, features, out, reduce);
   TORCH_INTERNAL_ASSERT(grad_out.device().type() == backend);
@@ -114,8 +111,8 @@ void gather_from_image_entry(const at::Tensor& image, const at::Tensor& pix, c10
   if (backend == c10::DeviceType::CPU) check_pix_values_cpu(pix, "gather_from_image", image.size(2) * image.size(3));
 }
 
-void gather_from_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
-                                      int64_t width, c10::DeviceType backend) {
+void gather_from_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height, int64_t width,
+                                      c10::DeviceType backend) {
   check_gather_from_image_backward_inputs(grad_out, pix, height, width);
   TORCH_INTERNAL_ASSERT(grad_out.device().type() == backend);
   if (backend == c10::DeviceType::CPU) check_pix_values_cpu(pix, "_gather_from_image_backward", height * width);
@@ -123,21 +120,37 @@ void gather_from_image_backward_entry(const at::Tensor& grad_out, const at::Tens
 
 ScatterArgs scatter_args(const at::Tensor& values, const at::Tensor& pix, int64_t height, int64_t width) {
   const at::Tensor v = values.contiguous();
-  return ScatterArgs{v.size(0), v.size(1), v.size(2), height * width, v, pix.contiguous(),
+  return ScatterArgs{v.size(0),
+                     v.size(1),
+                     v.size(2),
+                     height * width,
+                     v,
+                     pix.contiguous(),
                      at::empty({v.size(0), v.size(1), height, width}, v.options())};
 }
 
 GatherArgs gather_args(const at::Tensor& image, const at::Tensor& pix) {
   const int64_t B = image.size(0), C = image.size(1), N = pix.size(1);
-  return GatherArgs{image_view(image), B, C, N, image.size(2) * image.size(3), pix.contiguous(),
+  return GatherArgs{image_view(image),
+                    B,
+                    C,
+                    N,
+                    image.size(2) * image.size(3),
+                    pix.contiguous(),
                     at::empty({B, C, N}, image.options().memory_format(at::MemoryFormat::Contiguous))};
 }
 
 ScatterMaxBackwardArgs scatter_max_backward_args(const at::Tensor& grad_out, const at::Tensor& pix,
                                                  const at::Tensor& features, const at::Tensor& out) {
   const at::Tensor f = features.contiguous();
-  return ScatterMaxBackwardArgs{image_view(grad_out), grad_out.size(0), grad_out.size(1), pix.size(1),
-                                grad_out.size(2) * grad_out.size(3), f, out.contiguous(), pix.contiguous(),
+  return ScatterMaxBackwardArgs{image_view(grad_out),
+                                grad_out.size(0),
+                                grad_out.size(1),
+                                pix.size(1),
+                                grad_out.size(2) * grad_out.size(3),
+                                f,
+                                out.contiguous(),
+                                pix.contiguous(),
                                 at::empty({grad_out.size(0), grad_out.size(1), pix.size(1)}, f.options())};
 }
 

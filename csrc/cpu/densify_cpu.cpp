@@ -45,9 +45,7 @@ void parallel_chunks(int64_t n, int64_t chunk, const F& f) {
     return;
   }
   auto state = std::make_shared<ChunkState>();
-  const std::function<void(int64_t)> body = [&f, n, chunk](int64_t c) {
-    f(c * chunk, std::min(n, (c + 1) * chunk));
-  };
+  const std::function<void(int64_t)> body = [&f, n, chunk](int64_t c) { f(c * chunk, std::min(n, (c + 1) * chunk)); };
   const std::function<void(int64_t)>* bodyp = &body;
   auto work = [state, chunks, bodyp]() {
     for (;;) {
@@ -98,8 +96,8 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
       std::fill(cnt, cnt + ccount, int64_t(0));
       for (int64_t y = 0; y < GH; ++y)
         for (int64_t x = 0; x < GW; ++x)
-          cnt[(y + 1) * (GW + 1) + x + 1] = start[y * GW + x + 1] + cnt[y * (GW + 1) + x + 1] +
-                                            cnt[(y + 1) * (GW + 1) + x] - cnt[y * (GW + 1) + x];
+          cnt[(y + 1) * (GW + 1) + x + 1] =
+              start[y * GW + x + 1] + cnt[y * (GW + 1) + x + 1] + cnt[(y + 1) * (GW + 1) + x] - cnt[y * (GW + 1) + x];
       start[0] = b * N;
       for (int64_t c = 0; c < cells; ++c) start[c + 1] += start[c];
       std::vector<int64_t> cursor(start, start + cells);
@@ -118,8 +116,10 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
   parallel_chunks(B * P, 2048, [&](int64_t begin, int64_t end) {
     for (int64_t k = begin; k < end; ++k) {
       const int64_t b = k / P, p = k - b * P;
+      // clang-format off: its column layout of this braced list pads GW, GH and cs to the width of the pointers
       const DensifyGrid<T> g{su.data(), sv.data(), sz.data(), sidx.data(), cell_start.data() + b * (cells + 1),
                              counts.data() + b * ccount, GW, GH, cs};
+      // clang-format on
       densify_pixel<T, S>(g, p / W, p % W, power, dense + k, distance + k);
     }
   });
@@ -128,8 +128,8 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
 }  // namespace
 
 std::tuple<at::Tensor, at::Tensor> densify_cpu(const at::Tensor& uv, const at::Tensor& depth,
-                                               const c10::optional<at::Tensor>& lengths, int64_t height,
-                                               int64_t width, int64_t sectors, double power) {
+                                               const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width,
+                                               int64_t sectors, double power) {
   const DensifyArgs a = densify_args(uv, depth, lengths, height, width, sectors, power, c10::DeviceType::CPU);
   if (a.B > 0) {
     AT_DISPATCH_FLOATING_TYPES(a.compute_type, "pointfusion::densify_cpu", [&] {

@@ -161,9 +161,9 @@ struct Row {
   std::vector<const T*> xs;         // [K] feature rows of the valid entries (nullptr: invalid)
   std::vector<T> gft;               // [Cin, S] the row's grad_F transposed (aggregate backward)
   Row(int64_t K_, int64_t S_, int64_t Cin = 0)
-      : K(K_), S(S_), u(K_ * 3), w(K_), valid(K_), z1(K_ * S_), h1(K_ * S_), z2(K_ * S_), h2(K_ * S_),
-        z3(K_ * S_), a(K_ * S_), g1(S_), g2(S_), c2(S_), c3(S_), am1(S_), am2(S_), gz3(K_ * S_), gh(K_ * S_),
-        gz(K_ * S_), gw(K_), G(S_), gg(S_), xs(K_), gft(Cin * S_) {}
+      : K(K_), S(S_), u(K_ * 3), w(K_), valid(K_), z1(K_ * S_), h1(K_ * S_), z2(K_ * S_), h2(K_ * S_), z3(K_ * S_),
+        a(K_ * S_), g1(S_), g2(S_), c2(S_), c3(S_), am1(S_), am2(S_), gz3(K_ * S_), gh(K_ * S_), gz(K_ * S_), gw(K_),
+        G(S_), gg(S_), xs(K_), gft(Cin * S_) {}
 };
 
 template <typename T>
@@ -312,11 +312,17 @@ void backward_layers_1_2(SI S, Row<T>& r, const Weights<T>& p, int64_t b, const 
 }
 
 template <typename T>
-Weights<T> weights_of(const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
-                      const at::Tensor* norm2, const at::Tensor* fc3, const TransposedWeights& t) {
-  return Weights<T>{fc1.data_ptr<T>(),  fc2.data_ptr<T>(),  fc3 ? fc3->data_ptr<T>() : nullptr,
-                    t.fc1t.data_ptr<T>(), t.fc2t.data_ptr<T>(), fc3 ? t.fc3t.data_ptr<T>() : nullptr,
-                    norm1.data_ptr<T>(), norm2 ? norm2->data_ptr<T>() : nullptr, fc1.size(0)};
+Weights<T> weights_of(const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor* norm2,
+                      const at::Tensor* fc3, const TransposedWeights& t) {
+  return Weights<T>{fc1.data_ptr<T>(),
+                    fc2.data_ptr<T>(),
+                    fc3 ? fc3->data_ptr<T>() : nullptr,
+                    t.fc1t.data_ptr<T>(),
+                    t.fc2t.data_ptr<T>(),
+                    fc3 ? t.fc3t.data_ptr<T>() : nullptr,
+                    norm1.data_ptr<T>(),
+                    norm2 ? norm2->data_ptr<T>() : nullptr,
+                    fc1.size(0)};
 }
 
 void check_cpu_kernel_size(const char* op, int64_t S) {
@@ -499,9 +505,9 @@ struct Inputs {
 
 }  // namespace
 
-std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w,
-                                                     const at::Tensor& idx, const at::Tensor& fc1,
-                                                     const at::Tensor& norm1, const at::Tensor& fc2) {
+std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                                     const at::Tensor& fc1, const at::Tensor& norm1,
+                                                     const at::Tensor& fc2) {
   constexpr const char* op = "fkaconv_stats";
   check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());
@@ -525,8 +531,7 @@ std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const 
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cpu(
     const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
-    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-    const at::Tensor& fc2) {
+    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2) {
   constexpr const char* op = "_fkaconv_stats_backward";
   check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());
@@ -562,9 +567,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
   return {grad_u, grad_w, g[0], g[1], g[2]};
 }
 
-at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
-                                 const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-                                 const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3) {
+at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                 const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
+                                 const at::Tensor& norm2, const at::Tensor& fc3) {
   constexpr const char* op = "fkaconv_aggregate";
   check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());
@@ -586,10 +591,9 @@ at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
-fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u,
-                               const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1,
-                               const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor& norm2,
-                               const at::Tensor& fc3) {
+fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
+                               const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                               const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3) {
   constexpr const char* op = "_fkaconv_aggregate_backward";
   check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   TORCH_INTERNAL_ASSERT(u.device().is_cpu());

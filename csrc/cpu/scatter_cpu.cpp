@@ -173,13 +173,13 @@ at::Tensor scatter_to_image_backward_cpu(const at::Tensor& grad_out, const at::T
   const ScatterMaxBackwardArgs a = scatter_max_backward_args(grad_out, pix, *features, *out);
   if (a.grad_features.numel() == 0) return a.grad_features;
   const ImageView& g = a.grad;
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, a.features.scalar_type(),
-                                  "pointfusion::scatter_max_bwd_cpu", [&] {
-    scatter_max_backward_cpu_impl<scalar_t>(g.tensor.data_ptr<scalar_t>(), g.sB, g.sC, g.sP,
-                                            a.features.data_ptr<scalar_t>(), a.out.data_ptr<scalar_t>(),
-                                            a.pix.data_ptr<int64_t>(), a.B, a.C, a.N, a.P,
-                                            a.grad_features.data_ptr<scalar_t>());
-  });
+  AT_DISPATCH_FLOATING_TYPES_AND2(
+      at::kHalf, at::kBFloat16, a.features.scalar_type(), "pointfusion::scatter_max_bwd_cpu", [&] {
+        scatter_max_backward_cpu_impl<scalar_t>(g.tensor.data_ptr<scalar_t>(), g.sB, g.sC, g.sP,
+                                                a.features.data_ptr<scalar_t>(), a.out.data_ptr<scalar_t>(),
+                                                a.pix.data_ptr<int64_t>(), a.B, a.C, a.N, a.P,
+                                                a.grad_features.data_ptr<scalar_t>());
+      });
   return a.grad_features;
 }
 

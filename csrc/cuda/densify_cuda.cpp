@@ -19,8 +19,8 @@
 namespace pointfusion {
 
 std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::Tensor& depth,
-                                                const c10::optional<at::Tensor>& lengths, int64_t height,
-                                                int64_t width, int64_t sectors, double power) {
+                                                const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width,
+                                                int64_t sectors, double power) {
   constexpr const char* op = "densify";
   const DensifyArgs a = densify_args(uv, depth, lengths, height, width, sectors, power, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(uv.device());
@@ -36,10 +36,10 @@ std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::
     const at::TensorOptions long_opts = u.options().dtype(at::kLong);
     at::Tensor keys = at::empty({B * N}, long_opts);
     AT_DISPATCH_FLOATING_TYPES(a.compute_type, "pointfusion::densify_cuda_keys", [&] {
-      check_launch(cuda::densify_keys_launch<scalar_t>(u.data_ptr<scalar_t>(), a.depth.data_ptr<scalar_t>(),
-                                                       a.lengths_ptr(), B, N, height, width, cs, GW, GH,
-                                                       keys.data_ptr<int64_t>(), stream),
-                   op);
+      check_launch(
+          cuda::densify_keys_launch<scalar_t>(u.data_ptr<scalar_t>(), a.depth.data_ptr<scalar_t>(), a.lengths_ptr(), B,
+                                              N, height, width, cs, GW, GH, keys.data_ptr<int64_t>(), stream),
+          op);
     });
     // the points in cell order (stable: within a cell in index order; invalid points last)
     const auto sorted = at::sort(keys, /*stable=*/true, /*dim=*/0, /*descending=*/false);
@@ -54,16 +54,16 @@ std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::
     const at::Tensor cell_start =
         at::searchsorted(sorted_keys, at::arange(B * cells + 1, long_opts), /*out_int32=*/false, /*right=*/false)
             .contiguous();
-    const at::Tensor per_cell = (cell_start.narrow(0, 1, B * cells) - cell_start.narrow(0, 0, B * cells))
-                                    .view({B, GH, GW});
+    const at::Tensor per_cell =
+        (cell_start.narrow(0, 1, B * cells) - cell_start.narrow(0, 0, B * cells)).view({B, GH, GW});
     const at::Tensor counts = at::constant_pad_nd(per_cell.cumsum(1).cumsum(2), {1, 0, 1, 0}, 0).contiguous();
     AT_DISPATCH_FLOATING_TYPES(a.compute_type, "pointfusion::densify_cuda", [&] {
-      check_launch(cuda::densify_pixels_launch<scalar_t>(
-                       su.data_ptr<scalar_t>(), sv.data_ptr<scalar_t>(), sz.data_ptr<scalar_t>(),
-                       sidx.data_ptr<int64_t>(), cell_start.data_ptr<int64_t>(), counts.data_ptr<int64_t>(), B,
-                       height, width, cs, GW, GH, int(sectors), scalar_t(power), a.dense.data_ptr<scalar_t>(),
-                       a.distance.data_ptr<scalar_t>(), stream),
-                   op);
+      check_launch(
+          cuda::densify_pixels_launch<scalar_t>(
+              su.data_ptr<scalar_t>(), sv.data_ptr<scalar_t>(), sz.data_ptr<scalar_t>(), sidx.data_ptr<int64_t>(),
+              cell_start.data_ptr<int64_t>(), counts.data_ptr<int64_t>(), B, height, width, cs, GW, GH, int(sectors),
+              scalar_t(power), a.dense.data_ptr<scalar_t>(), a.distance.data_ptr<scalar_t>(), stream),
+          op);
     });
   }
   return a.result();

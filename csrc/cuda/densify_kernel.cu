@@ -39,10 +39,10 @@ __global__ void densify_keys_kernel(const T* __restrict__ uv, const T* __restric
 
 template <typename T, int S>
 __global__ void __launch_bounds__(kThreads)
-    densify_pixels_kernel(const T* __restrict__ su, const T* __restrict__ sv, const T* __restrict__ sz,
-                          const int64_t* __restrict__ sidx, const int64_t* __restrict__ cell_start,
-                          const int64_t* __restrict__ counts, int64_t B, int64_t H, int64_t W, int64_t cs,
-                          int64_t GW, int64_t GH, T power, T* __restrict__ dense, T* __restrict__ distance) {
+densify_pixels_kernel(const T* __restrict__ su, const T* __restrict__ sv, const T* __restrict__ sz,
+                      const int64_t* __restrict__ sidx, const int64_t* __restrict__ cell_start,
+                      const int64_t* __restrict__ counts, int64_t B, int64_t H, int64_t W, int64_t cs, int64_t GW,
+                      int64_t GH, T power, T* __restrict__ dense, T* __restrict__ distance) {
   const int64_t P = H * W, cells = GW * GH, ccount = (GW + 1) * (GH + 1);
   for (int64_t k = int64_t(blockIdx.x) * blockDim.x + threadIdx.x; k < B * P; k += int64_t(gridDim.x) * blockDim.x) {
     const int64_t b = k / P, p = k - b * P;
@@ -54,32 +54,29 @@ __global__ void __launch_bounds__(kThreads)
 }  // namespace
 
 template <typename T>
-cudaError_t densify_keys_launch(const T* uv, const T* depth, const int64_t* lengths, int64_t B, int64_t N,
-                                int64_t H, int64_t W, int64_t cs, int64_t GW, int64_t GH, int64_t* keys,
-                                cudaStream_t stream) {
+cudaError_t densify_keys_launch(const T* uv, const T* depth, const int64_t* lengths, int64_t B, int64_t N, int64_t H,
+                                int64_t W, int64_t cs, int64_t GW, int64_t GH, int64_t* keys, cudaStream_t stream) {
   if (B * N == 0) return cudaSuccess;
-  densify_keys_kernel<T><<<num_blocks(B * N), kThreads, 0, stream>>>(uv, depth, lengths, B, N, H, W, cs, GW, GH,
-                                                                      keys);
+  densify_keys_kernel<T><<<num_blocks(B * N), kThreads, 0, stream>>>(uv, depth, lengths, B, N, H, W, cs, GW, GH, keys);
   return cudaGetLastError();
 }
 
 template <typename T>
-cudaError_t densify_pixels_launch(const T* su, const T* sv, const T* sz, const int64_t* sidx,
-                                  const int64_t* cell_start, const int64_t* counts, int64_t B, int64_t H, int64_t W,
-                                  int64_t cs, int64_t GW, int64_t GH, int sectors, T power, T* dense, T* distance,
-                                  cudaStream_t stream) {
+cudaError_t densify_pixels_launch(const T* su, const T* sv, const T* sz, const int64_t* sidx, const int64_t* cell_start,
+                                  const int64_t* counts, int64_t B, int64_t H, int64_t W, int64_t cs, int64_t GW,
+                                  int64_t GH, int sectors, T power, T* dense, T* distance, cudaStream_t stream) {
   const int64_t work = B * H * W;
   if (work == 0) return cudaSuccess;
   const unsigned blocks = num_blocks(work);
   if (sectors == 1) {
-    densify_pixels_kernel<T, 1><<<blocks, kThreads, 0, stream>>>(su, sv, sz, sidx, cell_start, counts, B, H, W, cs,
-                                                                 GW, GH, power, dense, distance);
+    densify_pixels_kernel<T, 1><<<blocks, kThreads, 0, stream>>>(su, sv, sz, sidx, cell_start, counts, B, H, W, cs, GW,
+                                                                 GH, power, dense, distance);
   } else if (sectors == 4) {
-    densify_pixels_kernel<T, 4><<<blocks, kThreads, 0, stream>>>(su, sv, sz, sidx, cell_start, counts, B, H, W, cs,
-                                                                 GW, GH, power, dense, distance);
+    densify_pixels_kernel<T, 4><<<blocks, kThreads, 0, stream>>>(su, sv, sz, sidx, cell_start, counts, B, H, W, cs, GW,
+                                                                 GH, power, dense, distance);
   } else if (sectors == 8) {
-    densify_pixels_kernel<T, 8><<<blocks, kThreads, 0, stream>>>(su, sv, sz, sidx, cell_start, counts, B, H, W, cs,
-                                                                 GW, GH, power, dense, distance);
+    densify_pixels_kernel<T, 8><<<blocks, kThreads, 0, stream>>>(su, sv, sz, sidx, cell_start, counts, B, H, W, cs, GW,
+                                                                 GH, power, dense, distance);
   } else {
     return cudaErrorInvalidValue;
   }
@@ -87,11 +84,11 @@ cudaError_t densify_pixels_launch(const T* su, const T* sv, const T* sz, const i
 }
 
 #define PF_INSTANTIATE(T)                                                                                             \
-  template cudaError_t densify_keys_launch<T>(const T*, const T*, const int64_t*, int64_t, int64_t, int64_t,        \
-                                              int64_t, int64_t, int64_t, int64_t, int64_t*, cudaStream_t);          \
-  template cudaError_t densify_pixels_launch<T>(const T*, const T*, const T*, const int64_t*, const int64_t*,       \
-                                                const int64_t*, int64_t, int64_t, int64_t, int64_t, int64_t,        \
-                                                int64_t, int, T, T*, T*, cudaStream_t);
+  template cudaError_t densify_keys_launch<T>(const T*, const T*, const int64_t*, int64_t, int64_t, int64_t, int64_t, \
+                                              int64_t, int64_t, int64_t, int64_t*, cudaStream_t);                     \
+  template cudaError_t densify_pixels_launch<T>(const T*, const T*, const T*, const int64_t*, const int64_t*,         \
+                                                const int64_t*, int64_t, int64_t, int64_t, int64_t, int64_t, int64_t, \
+                                                int, T, T*, T*, cudaStream_t);
 PF_INSTANTIATE(float)
 PF_INSTANTIATE(double)
 #undef PF_INSTANTIATE

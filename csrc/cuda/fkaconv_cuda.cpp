@@ -29,8 +29,8 @@ int64_t rows_per_block(const char* op, const at::Tensor& u, bool backward, bool 
   AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_rows_per_block", [&] {
     rows = cuda::fkaconv_rows_per_block<scalar_t>(K, backward, aggregate, max_smem_bytes());
   });
-  PF_CHECK(rows > 0, op, "K = ", K, " neighbours do not fit the shared memory of the CUDA kernels (",
-           max_smem_bytes(), " bytes per block)");
+  PF_CHECK(rows > 0, op, "K = ", K, " neighbours do not fit the shared memory of the CUDA kernels (", max_smem_bytes(),
+           " bytes per block)");
   return rows;
 }
 
@@ -40,9 +40,8 @@ struct Inputs {
   Inputs(const at::Tensor* x_, const at::Tensor& u_, const at::Tensor& w_, const at::Tensor& idx_,
          const at::Tensor& fc1_, const at::Tensor& norm1_, const at::Tensor& fc2_, const at::Tensor* norm2_,
          const at::Tensor* fc3_)
-      : u(u_.contiguous()), w(w_.contiguous()), idx(idx_.contiguous()), fc1(fc1_.contiguous()),
-        fc2(fc2_.contiguous()), fc1t(fc1_.t().contiguous()), fc2t(fc2_.t().contiguous()),
-        norm1(norm1_.contiguous()) {
+      : u(u_.contiguous()), w(w_.contiguous()), idx(idx_.contiguous()), fc1(fc1_.contiguous()), fc2(fc2_.contiguous()),
+        fc1t(fc1_.t().contiguous()), fc2t(fc2_.t().contiguous()), norm1(norm1_.contiguous()) {
     if (x_ != nullptr) x = x_->contiguous();
     if (norm2_ != nullptr) norm2 = norm2_->contiguous();
     if (fc3_ != nullptr) {
@@ -78,9 +77,9 @@ struct Inputs {
 
 }  // namespace
 
-std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cuda(const at::Tensor& u, const at::Tensor& w,
-                                                      const at::Tensor& idx, const at::Tensor& fc1,
-                                                      const at::Tensor& norm1, const at::Tensor& fc2) {
+std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cuda(const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                                      const at::Tensor& fc1, const at::Tensor& norm1,
+                                                      const at::Tensor& fc2) {
   constexpr const char* op = "fkaconv_stats";
   check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
   check_cuda_sizes(op, u, fc1);
@@ -103,8 +102,7 @@ std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cuda(const at::Tensor& u, const
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cuda(
     const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
-    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-    const at::Tensor& fc2) {
+    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2) {
   constexpr const char* op = "_fkaconv_stats_backward";
   check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
   check_cuda_sizes(op, u, fc1);
@@ -140,9 +138,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_s
   return {grad_u, grad_w, g[0], g[1], g[2]};
 }
 
-at::Tensor fkaconv_aggregate_cuda(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
-                                  const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-                                  const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3) {
+at::Tensor fkaconv_aggregate_cuda(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                  const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
+                                  const at::Tensor& norm2, const at::Tensor& fc3) {
   constexpr const char* op = "fkaconv_aggregate";
   check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   check_cuda_sizes(op, u, fc1);
@@ -162,10 +160,9 @@ at::Tensor fkaconv_aggregate_cuda(const at::Tensor& x, const at::Tensor& u, cons
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
-fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u,
-                                const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1,
-                                const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor& norm2,
-                                const at::Tensor& fc3) {
+fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
+                                const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                                const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3) {
   constexpr const char* op = "_fkaconv_aggregate_backward";
   check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   check_cuda_sizes(op, u, fc1);
@@ -176,8 +173,14 @@ fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, c
   const FkaParamLayout L = fka_param_layout(S);
   if (B * M == 0 || K == 0) {
     const std::vector<at::Tensor> g = fkaconv_reduce_partials(at::zeros({B, 1, L.size}, u.options()), B, S);
-    return {at::zeros_like(x, at::MemoryFormat::Contiguous), at::zeros_like(u, at::MemoryFormat::Contiguous),
-            at::zeros_like(w, at::MemoryFormat::Contiguous), g[0], g[1], g[2], g[3], g[4]};
+    return {at::zeros_like(x, at::MemoryFormat::Contiguous),
+            at::zeros_like(u, at::MemoryFormat::Contiguous),
+            at::zeros_like(w, at::MemoryFormat::Contiguous),
+            g[0],
+            g[1],
+            g[2],
+            g[3],
+            g[4]};
   }
   const Inputs in(&x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
   const at::Tensor gF = grad_F.contiguous();
@@ -208,8 +211,8 @@ fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, c
     a.align = align.data_ptr<scalar_t>();
     check_launch(cuda::fkaconv_backward_launch<scalar_t>(a, true, rows, max_smem_bytes(), stream), op);
     check_launch(cuda::fkaconv_grad_x_launch<scalar_t>(align.data_ptr<scalar_t>(), gF.data_ptr<scalar_t>(),
-                                                       order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), B * N,
-                                                       K, Cin, grad_x.data_ptr<scalar_t>(), stream),
+                                                       order.data_ptr<int64_t>(), offsets.data_ptr<int64_t>(), B * N, K,
+                                                       Cin, grad_x.data_ptr<scalar_t>(), stream),
                  op);
   });
   const std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);

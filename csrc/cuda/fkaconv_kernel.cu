@@ -35,9 +35,7 @@ constexpr int kWeights = 12 * S + 8 * S * S;           // fc1t fc2t fc3t fc1 fc2
 PF_HOST_DEVICE constexpr size_t align16(size_t n) { return (n + 15) / 16 * 16; }
 
 // Byte offsets of one warp's workspace (every segment 16-byte aligned).
-struct WarpLayout {
-  size_t idx, ent, gw, tiles, rowvec, am, stage, pacc, size;
-};
+struct WarpLayout { size_t idx, ent, gw, tiles, rowvec, am, stage, pacc, size; };
 
 template <typename T>
 PF_HOST_DEVICE inline WarpLayout warp_layout(int64_t K, bool backward, bool aggregate) {
@@ -120,7 +118,13 @@ __device__ Workspace<T> make_workspace(unsigned char* smem, int warp, int64_t K,
 template <typename T>
 __device__ void load_weights(const FkaArgs<T>& a, unsigned char* smem, int64_t b) {
   T* wts = reinterpret_cast<T*>(smem);
-  const T* src[8] = {a.fc1t, a.fc2t, a.fc3t, a.fc1, a.fc2, a.fc3, a.norm1 ? a.norm1 + b * 3 * S : nullptr,
+  const T* src[8] = {a.fc1t,
+                     a.fc2t,
+                     a.fc3t,
+                     a.fc1,
+                     a.fc2,
+                     a.fc3,
+                     a.norm1 ? a.norm1 + b * 3 * S : nullptr,
                      a.norm2 ? a.norm2 + b * 3 * S : nullptr};
   const int len[8] = {3 * S, 2 * S * S, 2 * S * S, 3 * S, 2 * S * S, 2 * S * S, 3 * S, 3 * S};
   int off = 0;
@@ -280,8 +284,7 @@ __global__ void fkaconv_forward_kernel(FkaArgs<T> a, int rows_per_block) {
         if (lane < S) mu[lane] = sq[lane] = T(0);
         continue;
       }
-      forward_row(a, ws, lane, false, static_cast<T*>(nullptr), static_cast<T*>(nullptr),
-                  static_cast<T*>(nullptr));
+      forward_row(a, ws, lane, false, static_cast<T*>(nullptr), static_cast<T*>(nullptr), static_cast<T*>(nullptr));
       if (lane < S) {
         const int s = lane;
         T sum = T(0);
@@ -307,8 +310,7 @@ __global__ void fkaconv_forward_kernel(FkaArgs<T> a, int rows_per_block) {
 // Weight gradient of a pooled layer into lane-owned slots: acc[s * 2S + j] += sum_k gz[k, s] h(k, j) (j < S) or
 // G[s] g[j - S] (j >= S).
 template <typename T, typename H>
-__device__ void acc_pooled_layer(const Workspace<T>& ws, int64_t K, int lane, const T* gz, H h, const T* g,
-                                 T* acc) {
+__device__ void acc_pooled_layer(const Workspace<T>& ws, int64_t K, int lane, const T* gz, H h, const T* g, T* acc) {
   for (int p = lane; p < 2 * S * S; p += 32) {
     const int s = p / (2 * S), j = p % (2 * S);
     T v = T(0);
@@ -421,8 +423,7 @@ __global__ void fkaconv_backward_kernel(FkaArgs<T> a, int rows_per_block) {
       __syncwarp();
       // Layer 3 (pooled on layer 2): weight gradient, pool gradient gg, then grad h2 and through norm 2.
       pool_gradient(ws, K, lane, ws.TA, ws.fc3);
-      acc_pooled_layer(ws, K, lane, ws.TA, [&](int64_t k, int j) { return h2_of(ws, k, j); }, ws.g2,
-                       ws.pacc + L.fc3);
+      acc_pooled_layer(ws, K, lane, ws.TA, [&](int64_t k, int j) { return h2_of(ws, k, j); }, ws.g2, ws.pacc + L.fc3);
       for (int64_t k = lane; k < K; k += 32) {
         T gh2[S], z2[S];
         #pragma unroll
@@ -461,8 +462,7 @@ __global__ void fkaconv_backward_kernel(FkaArgs<T> a, int rows_per_block) {
 
     // Layer 2 (pooled on layer 1) from TA = grad z2, then layer 1.
     pool_gradient(ws, K, lane, ws.TA, ws.fc2);
-    acc_pooled_layer(ws, K, lane, ws.TA, [&](int64_t k, int j) { return ws.H1[k * S + j]; }, ws.g1,
-                     ws.pacc + L.fc2);
+    acc_pooled_layer(ws, K, lane, ws.TA, [&](int64_t k, int j) { return ws.H1[k * S + j]; }, ws.g1, ws.pacc + L.fc2);
     for (int64_t k = lane; k < K; k += 32) {
       T gh1[S], z1[S], h1[S], gz1[S];
       #pragma unroll
@@ -573,21 +573,19 @@ int64_t fkaconv_rows_per_block(int64_t K, bool backward, bool aggregate, int64_t
 }
 
 template <typename T>
-cudaError_t fkaconv_forward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block,
-                                   int64_t max_smem_bytes, cudaStream_t stream) {
-  return aggregate ? launch_rows(fkaconv_forward_kernel<T, true>, a, false, true, rows_per_block, max_smem_bytes,
-                                 stream)
-                   : launch_rows(fkaconv_forward_kernel<T, false>, a, false, false, rows_per_block,
-                                 max_smem_bytes, stream);
+cudaError_t fkaconv_forward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block, int64_t max_smem_bytes,
+                                   cudaStream_t stream) {
+  return aggregate
+             ? launch_rows(fkaconv_forward_kernel<T, true>, a, false, true, rows_per_block, max_smem_bytes, stream)
+             : launch_rows(fkaconv_forward_kernel<T, false>, a, false, false, rows_per_block, max_smem_bytes, stream);
 }
 
 template <typename T>
-cudaError_t fkaconv_backward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block,
-                                    int64_t max_smem_bytes, cudaStream_t stream) {
-  return aggregate ? launch_rows(fkaconv_backward_kernel<T, true>, a, true, true, rows_per_block, max_smem_bytes,
-                                 stream)
-                   : launch_rows(fkaconv_backward_kernel<T, false>, a, true, false, rows_per_block,
-                                 max_smem_bytes, stream);
+cudaError_t fkaconv_backward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block, int64_t max_smem_bytes,
+                                    cudaStream_t stream) {
+  return aggregate
+             ? launch_rows(fkaconv_backward_kernel<T, true>, a, true, true, rows_per_block, max_smem_bytes, stream)
+             : launch_rows(fkaconv_backward_kernel<T, false>, a, true, false, rows_per_block, max_smem_bytes, stream);
 }
 
 template <typename T>
@@ -596,17 +594,17 @@ cudaError_t fkaconv_grad_x_launch(const T* align, const T* grad_F, const int64_t
   if (BN == 0 || Cin == 0) return cudaSuccess;
   constexpr int kThreads = 128;
   const int64_t blocks = (BN * 32 + kThreads - 1) / kThreads;
-  fkaconv_grad_x_kernel<T><<<unsigned(blocks), kThreads, 0, stream>>>(align, grad_F, order, offsets, BN, K, Cin,
-                                                                     grad_x);
+  fkaconv_grad_x_kernel<T>
+      <<<unsigned(blocks), kThreads, 0, stream>>>(align, grad_F, order, offsets, BN, K, Cin, grad_x);
   return cudaGetLastError();
 }
 
-#define PF_INSTANTIATE(T)                                                                                      \
-  template int64_t fkaconv_rows_per_block<T>(int64_t, bool, bool, int64_t);                                    \
-  template cudaError_t fkaconv_forward_launch<T>(const FkaArgs<T>&, bool, int64_t, int64_t, cudaStream_t);    \
-  template cudaError_t fkaconv_backward_launch<T>(const FkaArgs<T>&, bool, int64_t, int64_t, cudaStream_t);   \
-  template cudaError_t fkaconv_grad_x_launch<T>(const T*, const T*, const int64_t*, const int64_t*, int64_t,   \
-                                                int64_t, int64_t, T*, cudaStream_t);
+#define PF_INSTANTIATE(T)                                                                                             \
+  template int64_t fkaconv_rows_per_block<T>(int64_t, bool, bool, int64_t);                                           \
+  template cudaError_t fkaconv_forward_launch<T>(const FkaArgs<T>&, bool, int64_t, int64_t, cudaStream_t);            \
+  template cudaError_t fkaconv_backward_launch<T>(const FkaArgs<T>&, bool, int64_t, int64_t, cudaStream_t);           \
+  template cudaError_t fkaconv_grad_x_launch<T>(const T*, const T*, const int64_t*, const int64_t*, int64_t, int64_t, \
+                                                int64_t, T*, cudaStream_t);
 PF_INSTANTIATE(float)
 PF_INSTANTIATE(double)
 #undef PF_INSTANTIATE

@@ -39,10 +39,11 @@ std::tuple<at::Tensor, at::Tensor> knn_cuda(const at::Tensor& queries, const at:
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES(compute_type, "pointfusion::knn_cuda", [&] {
     check_launch(cuda::knn_launch<scalar_t>(
-        q.data_ptr<scalar_t>(), p.data_ptr<scalar_t>(), ql.defined() ? ql.data_ptr<int64_t>() : nullptr,
-        pl.defined() ? pl.data_ptr<int64_t>() : nullptr, B, M, N, D, k, chunks, dist.data_ptr<scalar_t>(),
-        idx.data_ptr<int64_t>(), chunks > 1 ? scratch_dist.data_ptr<scalar_t>() : nullptr,
-        chunks > 1 ? scratch_idx.data_ptr<int32_t>() : nullptr, stream), "knn");
+                     q.data_ptr<scalar_t>(), p.data_ptr<scalar_t>(), ql.defined() ? ql.data_ptr<int64_t>() : nullptr,
+                     pl.defined() ? pl.data_ptr<int64_t>() : nullptr, B, M, N, D, k, chunks, dist.data_ptr<scalar_t>(),
+                     idx.data_ptr<int64_t>(), chunks > 1 ? scratch_dist.data_ptr<scalar_t>() : nullptr,
+                     chunks > 1 ? scratch_idx.data_ptr<int32_t>() : nullptr, stream),
+                 "knn");
   });
   return {dist.to(in_type), idx};
 }

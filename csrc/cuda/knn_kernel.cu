@@ -36,8 +36,8 @@ __device__ __forceinline__ int64_t clamp_len(const int64_t* lengths, int64_t b, 
 
 // Writes the first k entries of a sorted register list as the final answer (sentinel -> -1 / +inf).
 template <typename T, int KB>
-__device__ __forceinline__ void write_final(const T (&dist)[KB], const int32_t (&idx)[KB], int64_t k,
-                                            T* out_dist, int64_t* out_idx) {
+__device__ __forceinline__ void write_final(const T (&dist)[KB], const int32_t (&idx)[KB], int64_t k, T* out_dist,
+                                            int64_t* out_idx) {
 #pragma unroll
   for (int j = 0; j < KB; ++j) {
     if (j < k) {
@@ -87,7 +87,9 @@ knn_kernel(const T* __restrict__ queries,          // [B, M, D]
   T qx = T(0), qy = T(0), qz = T(0);
   if (active) {
     if (kD3) {
-      qx = q[0]; qy = q[1]; qz = q[2];
+      qx = q[0];
+      qy = q[1];
+      qz = q[2];
       active = isfinite(qx) && isfinite(qy) && isfinite(qz);
     } else {
       for (int64_t d = 0; d < D; ++d) active = active && isfinite(q[d]);
@@ -207,8 +209,8 @@ __global__ void knn_merge_kernel(const T* __restrict__ scratch_dist,       // [c
 template <typename T>
 __global__ void knn_large_kernel(const T* __restrict__ queries, const T* __restrict__ points,
                                  const int64_t* __restrict__ q_lengths, const int64_t* __restrict__ p_lengths,
-                                 int64_t B, int64_t M, int64_t N, int64_t D, int64_t k,
-                                 T* __restrict__ out_dist, int64_t* __restrict__ out_idx) {
+                                 int64_t B, int64_t M, int64_t N, int64_t D, int64_t k, T* __restrict__ out_dist,
+                                 int64_t* __restrict__ out_idx) {
   const int64_t qi = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (qi >= B * M) return;
   const int64_t b = qi / M, m = qi % M;
@@ -258,17 +260,15 @@ int64_t knn_num_chunks(int64_t B, int64_t M, int64_t N, int64_t k, int num_sms) 
 }
 
 template <typename T>
-cudaError_t knn_launch(const T* queries, const T* points, const int64_t* queries_lengths,
-                       const int64_t* points_lengths, int64_t B, int64_t M, int64_t N, int64_t D, int64_t k,
-                       int64_t chunks, T* out_dist, int64_t* out_idx, T* scratch_dist, int32_t* scratch_idx,
-                       cudaStream_t stream) {
+cudaError_t knn_launch(const T* queries, const T* points, const int64_t* queries_lengths, const int64_t* points_lengths,
+                       int64_t B, int64_t M, int64_t N, int64_t D, int64_t k, int64_t chunks, T* out_dist,
+                       int64_t* out_idx, T* scratch_dist, int32_t* scratch_idx, cudaStream_t stream) {
   if (B * M == 0) return cudaSuccess;
   const bool fast = k <= 64 && D <= kMaxGenericD;
   if (!fast || N >= int64_t(INT32_MAX)) {
     const int64_t blocks = (B * M + kThreads - 1) / kThreads;
-    knn_large_kernel<T><<<dim3(unsigned(blocks)), kThreads, 0, stream>>>(queries, points, queries_lengths,
-                                                                         points_lengths, B, M, N, D, k, out_dist,
-                                                                         out_idx);
+    knn_large_kernel<T><<<dim3(unsigned(blocks)), kThreads, 0, stream>>>(
+        queries, points, queries_lengths, points_lengths, B, M, N, D, k, out_dist, out_idx);
     return cudaGetLastError();
   }
   if (chunks < 1) chunks = 1;
@@ -282,32 +282,32 @@ cudaError_t knn_launch(const T* queries, const T* points, const int64_t* queries
     constexpr int KB = decltype(bucket)::value;
     if (D == 3) {
       const size_t smem = queue_bytes + kThreads * sizeof(Point4<T>);
-      knn_kernel<T, KB, true><<<grid, kThreads, smem, stream>>>(queries, points, queries_lengths, points_lengths,
-                                                               B, M, N, D, k, blocks_per_cloud, chunk, out_dist,
-                                                               out_idx, scratch_dist, scratch_idx);
+      knn_kernel<T, KB, true><<<grid, kThreads, smem, stream>>>(queries, points, queries_lengths, points_lengths, B, M,
+                                                                N, D, k, blocks_per_cloud, chunk, out_dist, out_idx,
+                                                                scratch_dist, scratch_idx);
     } else {
       const size_t smem = queue_bytes + size_t(kThreads) * D * sizeof(T);
-      knn_kernel<T, KB, false><<<grid, kThreads, smem, stream>>>(queries, points, queries_lengths, points_lengths,
-                                                                B, M, N, D, k, blocks_per_cloud, chunk, out_dist,
-                                                                out_idx, scratch_dist, scratch_idx);
+      knn_kernel<T, KB, false><<<grid, kThreads, smem, stream>>>(queries, points, queries_lengths, points_lengths, B, M,
+                                                                 N, D, k, blocks_per_cloud, chunk, out_dist, out_idx,
+                                                                 scratch_dist, scratch_idx);
     }
     err = cudaGetLastError();
     if (err == cudaSuccess && chunks > 1) {
       const int64_t blocks = (B * M + kThreads - 1) / kThreads;
-      knn_merge_kernel<T, KB><<<unsigned(blocks), kThreads, 0, stream>>>(scratch_dist, scratch_idx, B * M, k,
-                                                                         chunks, out_dist, out_idx);
+      knn_merge_kernel<T, KB>
+          <<<unsigned(blocks), kThreads, 0, stream>>>(scratch_dist, scratch_idx, B * M, k, chunks, out_dist, out_idx);
       err = cudaGetLastError();
     }
   });
   return err;
 }
 
-template cudaError_t knn_launch<float>(const float*, const float*, const int64_t*, const int64_t*, int64_t,
-                                       int64_t, int64_t, int64_t, int64_t, int64_t, float*, int64_t*, float*,
-                                       int32_t*, cudaStream_t);
-template cudaError_t knn_launch<double>(const double*, const double*, const int64_t*, const int64_t*, int64_t,
-                                        int64_t, int64_t, int64_t, int64_t, int64_t, double*, int64_t*, double*,
-                                        int32_t*, cudaStream_t);
+template cudaError_t knn_launch<float>(const float*, const float*, const int64_t*, const int64_t*, int64_t, int64_t,
+                                       int64_t, int64_t, int64_t, int64_t, float*, int64_t*, float*, int32_t*,
+                                       cudaStream_t);
+template cudaError_t knn_launch<double>(const double*, const double*, const int64_t*, const int64_t*, int64_t, int64_t,
+                                        int64_t, int64_t, int64_t, int64_t, double*, int64_t*, double*, int32_t*,
+                                        cudaStream_t);
 
 }  // namespace cuda
 }  // namespace pointfusion

@@ -26,17 +26,17 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cuda(const at::Ten
   if (a.B * a.N == 0) return {a.uv, a.depth, a.pix};
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   AT_DISPATCH_FLOATING_TYPES(a.points.scalar_type(), "pointfusion::project_points_cuda", [&] {
-    check_launch(cuda::project_points_launch<scalar_t>(
-                     a.points.data_ptr<scalar_t>(), a.K.data_ptr<scalar_t>(), a.k_stride, a.E_ptr<scalar_t>(),
-                     a.e_stride, a.lengths_ptr(), a.B, a.N, height, width, a.pix.data_ptr<int64_t>(),
-                     a.uv.data_ptr<scalar_t>(), a.depth.data_ptr<scalar_t>(), stream),
+    check_launch(cuda::project_points_launch<scalar_t>(a.points.data_ptr<scalar_t>(), a.K.data_ptr<scalar_t>(),
+                                                       a.k_stride, a.E_ptr<scalar_t>(), a.e_stride, a.lengths_ptr(),
+                                                       a.B, a.N, height, width, a.pix.data_ptr<int64_t>(),
+                                                       a.uv.data_ptr<scalar_t>(), a.depth.data_ptr<scalar_t>(), stream),
                  "project_points");
   });
   return {a.uv, a.depth, a.pix};
 }
 
-std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, const at::Tensor& depth,
-                                                     int64_t height, int64_t width, c10::string_view reduce) {
+std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, const at::Tensor& depth, int64_t height,
+                                                     int64_t width, c10::string_view reduce) {
   constexpr const char* op = "sparse_depth";
   const SparseDepthArgs a = sparse_depth_args(pix, depth, height, width, reduce, c10::DeviceType::CUDA);
   const c10::cuda::OptionalCUDAGuard guard(pix.device());
@@ -46,10 +46,10 @@ std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, cons
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   if (!a.mean) {
     AT_DISPATCH_FLOATING_TYPES(d.scalar_type(), "pointfusion::sparse_depth_cuda", [&] {
-      check_launch(cuda::sparse_depth_min_launch<scalar_t>(px.data_ptr<int64_t>(), d.data_ptr<scalar_t>(), B, N, P,
-                                                           depth_map.data_ptr<scalar_t>(), mask.data_ptr<bool>(),
-                                                           stream),
-                   op);
+      check_launch(
+          cuda::sparse_depth_min_launch<scalar_t>(px.data_ptr<int64_t>(), d.data_ptr<scalar_t>(), B, N, P,
+                                                  depth_map.data_ptr<scalar_t>(), mask.data_ptr<bool>(), stream),
+          op);
     });
     return {depth_map, mask};
   }

@@ -80,8 +80,8 @@ __global__ void zbuffer_resolve_kernel(int64_t BP, T* __restrict__ depth_map,  /
 
 template <typename T>
 cudaError_t project_points_launch(const T* points, const T* intrinsics, int64_t k_stride, const T* extrinsics,
-                                  int64_t e_stride, const int64_t* lengths, int64_t B, int64_t N, int64_t H,
-                                  int64_t W, int64_t* pix, T* uv, T* depth, cudaStream_t stream) {
+                                  int64_t e_stride, const int64_t* lengths, int64_t B, int64_t N, int64_t H, int64_t W,
+                                  int64_t* pix, T* uv, T* depth, cudaStream_t stream) {
   if (B * N == 0) return cudaSuccess;
   project_points_kernel<T><<<num_blocks(B * N), kThreads, 0, stream>>>(points, intrinsics, k_stride, extrinsics,
                                                                        e_stride, lengths, B, N, H, W, pix, uv, depth);
@@ -89,16 +89,16 @@ cudaError_t project_points_launch(const T* points, const T* intrinsics, int64_t 
 }
 
 template <typename T>
-cudaError_t sparse_depth_min_launch(const int64_t* pix, const T* depth, int64_t B, int64_t N, int64_t P,
-                                    T* depth_map, bool* mask, cudaStream_t stream) {
+cudaError_t sparse_depth_min_launch(const int64_t* pix, const T* depth, int64_t B, int64_t N, int64_t P, T* depth_map,
+                                    bool* mask, cudaStream_t stream) {
   using Bits = typename DepthBits<T>::type;
   static_assert(sizeof(Bits) == sizeof(T), "depth bits must alias the depth map");
   if (B * P == 0) return cudaSuccess;
   cudaError_t err = cudaMemsetAsync(depth_map, 0xFF, size_t(B * P) * sizeof(T), stream);
   if (err != cudaSuccess) return err;
   if (B * N > 0) {
-    zbuffer_points_kernel<T><<<num_blocks(B * N), kThreads, 0, stream>>>(pix, depth, B, N, P,
-                                                                         reinterpret_cast<Bits*>(depth_map));
+    zbuffer_points_kernel<T>
+        <<<num_blocks(B * N), kThreads, 0, stream>>>(pix, depth, B, N, P, reinterpret_cast<Bits*>(depth_map));
     err = cudaGetLastError();
     if (err != cudaSuccess) return err;
   }
@@ -107,15 +107,15 @@ cudaError_t sparse_depth_min_launch(const int64_t* pix, const T* depth, int64_t 
 }
 
 template cudaError_t project_points_launch<float>(const float*, const float*, int64_t, const float*, int64_t,
-                                                  const int64_t*, int64_t, int64_t, int64_t, int64_t, int64_t*,
-                                                  float*, float*, cudaStream_t);
+                                                  const int64_t*, int64_t, int64_t, int64_t, int64_t, int64_t*, float*,
+                                                  float*, cudaStream_t);
 template cudaError_t project_points_launch<double>(const double*, const double*, int64_t, const double*, int64_t,
                                                    const int64_t*, int64_t, int64_t, int64_t, int64_t, int64_t*,
                                                    double*, double*, cudaStream_t);
 template cudaError_t sparse_depth_min_launch<float>(const int64_t*, const float*, int64_t, int64_t, int64_t, float*,
                                                     bool*, cudaStream_t);
-template cudaError_t sparse_depth_min_launch<double>(const int64_t*, const double*, int64_t, int64_t, int64_t,
-                                                     double*, bool*, cudaStream_t);
+template cudaError_t sparse_depth_min_launch<double>(const int64_t*, const double*, int64_t, int64_t, int64_t, double*,
+                                                     bool*, cudaStream_t);
 
 }  // namespace cuda
 }  // namespace pointfusion

@@ -31,8 +31,8 @@ template <typename scalar_t> auto cuda_ptr(const at::Tensor& t) {
 }
 
 // reduce-scatter of values [B, C, N] into [B, C, H, W] over the sorted segments: deterministic.
-at::Tensor scatter_sorted(const at::Tensor& values, const at::Tensor& pix, int64_t height, int64_t width,
-                          Reduce reduce, const char* op) {
+at::Tensor scatter_sorted(const at::Tensor& values, const at::Tensor& pix, int64_t height, int64_t width, Reduce reduce,
+                          const char* op) {
   const ScatterArgs a = scatter_args(values, pix, height, width);
   if (a.out.numel() == 0) return a.out;
   if (a.N == 0) return a.out.zero_();
@@ -72,10 +72,10 @@ at::Tensor gather_cuda(const at::Tensor& image, const at::Tensor& pix, bool divi
 
 cuda::PixelSegments pixel_segments_cuda(const at::Tensor& pix, int64_t P, at::Tensor& scratch, const char* op) {
   const int64_t B = pix.size(0), N = pix.size(1);
-  TORCH_CHECK(B * N > 0 && B * N < std::numeric_limits<int32_t>::max() &&
-                  B * P < int64_t(std::numeric_limits<uint32_t>::max()),
-              "pointfusion::", op, ": the CUDA kernels need B * N < 2^31 points and B * H * W < 2^32 - 1 pixels, ",
-              "got B = ", B, ", N = ", N, ", H * W = ", P);
+  TORCH_CHECK(
+      B * N > 0 && B * N < std::numeric_limits<int32_t>::max() && B * P < int64_t(std::numeric_limits<uint32_t>::max()),
+      "pointfusion::", op, ": the CUDA kernels need B * N < 2^31 points and B * H * W < 2^32 - 1 pixels, ",
+      "got B = ", B, ", N = ", N, ", H * W = ", P);
   const size_t bytes = cuda::pixel_segments_scratch_bytes(B, N, P);
   TORCH_CHECK(bytes > 0, "pointfusion::", op, ": cub cannot size the sort by pixel");
   scratch = at::empty({int64_t(bytes)}, pix.options().dtype(at::kByte));
@@ -106,13 +106,13 @@ at::Tensor scatter_to_image_backward_cuda(const at::Tensor& grad_out, const at::
   const cuda::PixelSegments seg = pixel_segments_cuda(a.pix, a.P, scratch, op);
   const cudaStream_t stream = at::cuda::getCurrentCUDAStream();
   const ImageView& g = a.grad;
-  AT_DISPATCH_FLOATING_TYPES_AND2(at::kHalf, at::kBFloat16, a.features.scalar_type(),
-                                  "pointfusion::scatter_max_bwd_cuda", [&] {
-    check_launch(cuda::scatter_max_backward_launch(cuda_ptr<scalar_t>(g.tensor), g.sB, g.sC, g.sP,
-                                                   cuda_ptr<scalar_t>(a.features), cuda_ptr<scalar_t>(a.out), seg,
-                                                   a.B, a.C, a.N, a.P, cuda_ptr<scalar_t>(a.grad_features), stream),
-                 op);
-  });
+  AT_DISPATCH_FLOATING_TYPES_AND2(
+      at::kHalf, at::kBFloat16, a.features.scalar_type(), "pointfusion::scatter_max_bwd_cuda", [&] {
+        check_launch(cuda::scatter_max_backward_launch(cuda_ptr<scalar_t>(g.tensor), g.sB, g.sC, g.sP,
+                                                       cuda_ptr<scalar_t>(a.features), cuda_ptr<scalar_t>(a.out), seg,
+                                                       a.B, a.C, a.N, a.P, cuda_ptr<scalar_t>(a.grad_features), stream),
+                     op);
+      });
   return a.grad_features;
 }
 

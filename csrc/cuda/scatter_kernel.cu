@@ -6,8 +6,8 @@
 // sort by pixel, so they match the CPU kernels bit for bit; the backward of scatter reads each point's pixel.
 // Only gather's backward has a float-atomic path, and the glue swaps it for a sorted scatter when
 // deterministic algorithms are on.
-#include <cub/device/device_radix_sort.cuh>
 #include <cuda_runtime.h>
+#include <cub/device/device_radix_sort.cuh>
 
 #include <cstdint>
 
@@ -195,8 +195,7 @@ cudaError_t segment_scratch(int64_t B, int64_t N, int64_t P, SegmentScratch* s) 
   size_t temp = 0;
   const cudaError_t err = cub::DeviceRadixSort::SortPairs(
       nullptr, temp, static_cast<const uint32_t*>(nullptr), static_cast<uint32_t*>(nullptr),
-      static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), int(BN), 0,
-      end_bit_for(uint64_t(B * P)));
+      static_cast<const int32_t*>(nullptr), static_cast<int32_t*>(nullptr), int(BN), 0, end_bit_for(uint64_t(B * P)));
   s->temp_bytes = align_up(temp);
   return err;
 }
@@ -247,8 +246,8 @@ cudaError_t pixel_counts_launch(const int64_t* pix, int64_t B, int64_t N, int64_
 }
 
 template <typename T>
-cudaError_t scatter_launch(const T* features, const PixelSegments& segments, int64_t B, int64_t C, int64_t N,
-                           int64_t P, Reduce reduce, T* out, cudaStream_t stream) {
+cudaError_t scatter_launch(const T* features, const PixelSegments& segments, int64_t B, int64_t C, int64_t N, int64_t P,
+                           Reduce reduce, T* out, cudaStream_t stream) {
   const int64_t work = B * ((C + kChannelGroup - 1) / kChannelGroup) * P;
   if (work == 0) return cudaSuccess;
   scatter_kernel<T><<<num_blocks(work), kThreads, 0, stream>>>(features, segments, B, C, N, P, reduce, out);
@@ -256,30 +255,28 @@ cudaError_t scatter_launch(const T* features, const PixelSegments& segments, int
 }
 
 template <typename T>
-cudaError_t gather_launch(const T* image, int64_t sB, int64_t sC, int64_t sP, bool channels_fastest,
-                          const int64_t* pix, const int32_t* counts, int64_t B, int64_t C, int64_t N, int64_t P,
-                          T* out, cudaStream_t stream) {
+cudaError_t gather_launch(const T* image, int64_t sB, int64_t sC, int64_t sP, bool channels_fastest, const int64_t* pix,
+                          const int32_t* counts, int64_t B, int64_t C, int64_t N, int64_t P, T* out,
+                          cudaStream_t stream) {
   const int64_t work = B * C * N;
   if (work == 0) return cudaSuccess;
   if (channels_fastest) {
-    gather_kernel<T, true><<<num_blocks(work), kThreads, 0, stream>>>(image, sB, sC, sP, pix, counts, B, C, N, P,
-                                                                      out);
+    gather_kernel<T, true><<<num_blocks(work), kThreads, 0, stream>>>(image, sB, sC, sP, pix, counts, B, C, N, P, out);
   } else {
-    gather_kernel<T, false><<<num_blocks(work), kThreads, 0, stream>>>(image, sB, sC, sP, pix, counts, B, C, N, P,
-                                                                       out);
+    gather_kernel<T, false><<<num_blocks(work), kThreads, 0, stream>>>(image, sB, sC, sP, pix, counts, B, C, N, P, out);
   }
   return cudaGetLastError();
 }
 
 template <typename T>
 cudaError_t scatter_max_backward_launch(const T* grad, int64_t sB, int64_t sC, int64_t sP, const T* features,
-                                        const T* out, const PixelSegments& segments, int64_t B, int64_t C,
-                                        int64_t N, int64_t P, T* grad_features, cudaStream_t stream) {
+                                        const T* out, const PixelSegments& segments, int64_t B, int64_t C, int64_t N,
+                                        int64_t P, T* grad_features, cudaStream_t stream) {
   cudaError_t err = cudaMemsetAsync(grad_features, 0, size_t(B * C * N) * sizeof(T), stream);  // 0 bits = +0
   const int64_t work = B * ((C + kChannelGroup - 1) / kChannelGroup) * P;
   if (err != cudaSuccess || work == 0 || N == 0) return err;
-  scatter_max_backward_kernel<T><<<num_blocks(work), kThreads, 0, stream>>>(grad, sB, sC, sP, features, out,
-                                                                            segments, B, C, N, P, grad_features);
+  scatter_max_backward_kernel<T>
+      <<<num_blocks(work), kThreads, 0, stream>>>(grad, sB, sC, sP, features, out, segments, B, C, N, P, grad_features);
   return cudaGetLastError();
 }
 
@@ -288,20 +285,19 @@ cudaError_t gather_backward_atomic_launch(const T* grad_out, const int64_t* pix,
                                           int64_t P, A* acc, cudaStream_t stream) {
   cudaError_t err = cudaMemsetAsync(acc, 0, size_t(B * C * P) * sizeof(A), stream);
   if (err != cudaSuccess || B * C * N == 0) return err;
-  gather_backward_atomic_kernel<T, A><<<num_blocks(B * C * N), kThreads, 0, stream>>>(grad_out, pix, B, C, N, P,
-                                                                                       acc);
+  gather_backward_atomic_kernel<T, A><<<num_blocks(B * C * N), kThreads, 0, stream>>>(grad_out, pix, B, C, N, P, acc);
   return cudaGetLastError();
 }
 
-#define PF_INSTANTIATE(T)                                                                                        \
-  template cudaError_t scatter_launch<T>(const T*, const PixelSegments&, int64_t, int64_t, int64_t, int64_t,     \
-                                         Reduce, T*, cudaStream_t);                                              \
-  template cudaError_t gather_launch<T>(const T*, int64_t, int64_t, int64_t, bool, const int64_t*,              \
-                                        const int32_t*, int64_t, int64_t, int64_t, int64_t, T*, cudaStream_t);   \
-  template cudaError_t scatter_max_backward_launch<T>(const T*, int64_t, int64_t, int64_t, const T*, const T*,  \
-                                                      const PixelSegments&, int64_t, int64_t, int64_t, int64_t, \
-                                                      T*, cudaStream_t);                                         \
-  template cudaError_t gather_backward_atomic_launch<T, typename Acc<T>::type>(                                 \
+#define PF_INSTANTIATE(T)                                                                                            \
+  template cudaError_t scatter_launch<T>(const T*, const PixelSegments&, int64_t, int64_t, int64_t, int64_t, Reduce, \
+                                         T*, cudaStream_t);                                                          \
+  template cudaError_t gather_launch<T>(const T*, int64_t, int64_t, int64_t, bool, const int64_t*, const int32_t*,   \
+                                        int64_t, int64_t, int64_t, int64_t, T*, cudaStream_t);                       \
+  template cudaError_t scatter_max_backward_launch<T>(const T*, int64_t, int64_t, int64_t, const T*, const T*,       \
+                                                      const PixelSegments&, int64_t, int64_t, int64_t, int64_t, T*,  \
+                                                      cudaStream_t);                                                 \
+  template cudaError_t gather_backward_atomic_launch<T, typename Acc<T>::type>(                                      \
       const T*, const int64_t*, int64_t, int64_t, int64_t, int64_t, typename Acc<T>::type*, cudaStream_t);
 PF_INSTANTIATE(float)
 PF_INSTANTIATE(double)

@@ -162,8 +162,8 @@ PF_HOST_DEVICE inline void densify_pixel(const DensifyGrid<T>& g, int64_t i, int
       // quadrant bits of the cell's rows: above the pixel's cell dy < 0 (quadrants 2, 3), below dy > 0 (0, 1)
       const unsigned qy = y < cy ? 0xCu : (y > cy ? 0x3u : 0xFu);
       // the cell's distance to the pixel centre along v (0 in the pixel's own row of cells)
-      const double ey = y < cy ? double(i) - (double((y + 1) * cs) - 0.5)
-                               : (y > cy ? double(y * cs) - 0.5 - double(i) : 0.0);
+      const double ey =
+          y < cy ? double(i) - (double((y + 1) * cs) - 0.5) : (y > cy ? double(y * cs) - 0.5 - double(i) : 0.0);
       for (int64_t x = x0; x <= x1; x += (edge_row || x1 == x0) ? 1 : (x1 - x0)) {
         if (!edge_row && x != cx - r && x != cx + r) continue;
         const unsigned qm = qy & (x < cx ? 0xAu : (x > cx ? 0x5u : 0xFu));
@@ -173,8 +173,8 @@ PF_HOST_DEVICE inline void densify_pixel(const DensifyGrid<T>& g, int64_t i, int
         const int64_t p0 = g.cell_start[c], p1 = g.cell_start[c + 1];
         if (p0 == p1) continue;
         if (r > 1) {
-          const double ex = x < cx ? double(j) - (double((x + 1) * cs) - 0.5)
-                                   : (x > cx ? double(x * cs) - 0.5 - double(j) : 0.0);
+          const double ex =
+              x < cx ? double(j) - (double((x + 1) * cs) - 0.5) : (x > cx ? double(x * cs) - 0.5 - double(j) : 0.0);
           double bound = 0.0;
 #pragma unroll
           for (int s = 0; s < S; ++s)

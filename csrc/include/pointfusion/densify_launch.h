@@ -16,9 +16,8 @@ namespace cuda {
 //   uv [B, N, 2], depth [B, N]; lengths [B] int64 or nullptr (= all N; values are clamped to [0, N])
 //   keys [B, N] int64
 template <typename T>
-cudaError_t densify_keys_launch(const T* uv, const T* depth, const int64_t* lengths, int64_t B, int64_t N,
-                                int64_t H, int64_t W, int64_t cs, int64_t GW, int64_t GH, int64_t* keys,
-                                cudaStream_t stream);
+cudaError_t densify_keys_launch(const T* uv, const T* depth, const int64_t* lengths, int64_t B, int64_t N, int64_t H,
+                                int64_t W, int64_t cs, int64_t GW, int64_t GH, int64_t* keys, cudaStream_t stream);
 
 // The fill, one thread per pixel (densify_pixel of densify_common.h).
 //   su, sv, sz  [B * N] the points' u, v, depth sorted by key (only the valid ones are read)
@@ -28,10 +27,9 @@ cudaError_t densify_keys_launch(const T* uv, const T* depth, const int64_t* leng
 //   sectors     1, 4 or 8
 //   dense, distance  [B, H, W]
 template <typename T>
-cudaError_t densify_pixels_launch(const T* su, const T* sv, const T* sz, const int64_t* sidx,
-                                  const int64_t* cell_start, const int64_t* counts, int64_t B, int64_t H, int64_t W,
-                                  int64_t cs, int64_t GW, int64_t GH, int sectors, T power, T* dense, T* distance,
-                                  cudaStream_t stream);
+cudaError_t densify_pixels_launch(const T* su, const T* sv, const T* sz, const int64_t* sidx, const int64_t* cell_start,
+                                  const int64_t* counts, int64_t B, int64_t H, int64_t W, int64_t cs, int64_t GW,
+                                  int64_t GH, int sectors, T power, T* dense, T* distance, cudaStream_t stream);
 
 }  // namespace cuda
 }  // namespace pointfusion

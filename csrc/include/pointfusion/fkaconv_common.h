@@ -177,9 +177,7 @@ PF_HOST_DEVICE inline void fka_norm_relu_backward(SI S_, const T* norm, const T*
 // Layout of one row of parameter-gradient partials (P values): fc1 [S, 3] | fc2 [S, 2S] | fc3 [S, 2S] |
 // norm1 [3, S] | norm2 [3, S]. Each kernel writes one such row per chunk of rows of one sample; the glue sums
 // the chunks (deterministic, in ATen) and, for fc1-3, the samples.
-struct FkaParamLayout {
-  int64_t fc1, fc2, fc3, norm1, norm2, size;
-};
+struct FkaParamLayout { int64_t fc1, fc2, fc3, norm1, norm2, size; };
 
 PF_HOST_DEVICE inline FkaParamLayout fka_param_layout(int64_t S) {
   FkaParamLayout l;

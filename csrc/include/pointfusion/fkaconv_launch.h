@@ -49,14 +49,14 @@ int64_t fkaconv_rows_per_block(int64_t K, bool backward, bool aggregate, int64_t
 // Forward ops: stats (aggregate = false) writes out_mean/out_m2; aggregate writes out_F. Rows without a valid
 // entry get zeros. rows_per_block from fkaconv_rows_per_block(K, false, aggregate, ...).
 template <typename T>
-cudaError_t fkaconv_forward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block,
-                                   int64_t max_smem_bytes, cudaStream_t stream);
+cudaError_t fkaconv_forward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block, int64_t max_smem_bytes,
+                                   cudaStream_t stream);
 
 // Backward ops: writes grad_u, grad_w, the partials and (aggregate) align. rows_per_block from
 // fkaconv_rows_per_block(K, true, aggregate, ...).
 template <typename T>
-cudaError_t fkaconv_backward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block,
-                                    int64_t max_smem_bytes, cudaStream_t stream);
+cudaError_t fkaconv_backward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block, int64_t max_smem_bytes,
+                                    cudaStream_t stream);
 
 // grad_x[p, c] = sum over the entries e listed in order[offsets[p] : offsets[p + 1]] (p = b * N + n, entries in
 // increasing flat index (b * M + m) * K + k) of sum_s align[e, s] * grad_F[e / K, s, c]. Deterministic.

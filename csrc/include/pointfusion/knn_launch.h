@@ -23,10 +23,9 @@ int64_t knn_num_chunks(int64_t B, int64_t M, int64_t N, int64_t k, int num_sms);
 //   scratch_dist    chunks * B * M * k scalars, scratch_idx chunks * B * M * k int32 (unused if chunks == 1)
 // Points or queries with a non-finite coordinate are invalid: never neighbours; an invalid query gets -1/inf.
 template <typename T>
-cudaError_t knn_launch(const T* queries, const T* points, const int64_t* queries_lengths,
-                       const int64_t* points_lengths, int64_t B, int64_t M, int64_t N, int64_t D, int64_t k,
-                       int64_t chunks, T* out_dist, int64_t* out_idx, T* scratch_dist, int32_t* scratch_idx,
-                       cudaStream_t stream);
+cudaError_t knn_launch(const T* queries, const T* points, const int64_t* queries_lengths, const int64_t* points_lengths,
+                       int64_t B, int64_t M, int64_t N, int64_t D, int64_t k, int64_t chunks, T* out_dist,
+                       int64_t* out_idx, T* scratch_dist, int32_t* scratch_idx, cudaStream_t stream);
 
 }  // namespace cuda
 }  // namespace pointfusion

@@ -25,8 +25,8 @@ namespace pointfusion {
 // Points and queries with a non-finite coordinate are invalid: never neighbours; invalid queries get -1 / +inf.
 // float16/bfloat16 inputs are computed in float32 and the distances rounded to the input dtype at the end.
 void check_knn_inputs(const at::Tensor& queries, const at::Tensor& points,
-                      const c10::optional<at::Tensor>& queries_lengths,
-                      const c10::optional<at::Tensor>& points_lengths, int64_t k);
+                      const c10::optional<at::Tensor>& queries_lengths, const c10::optional<at::Tensor>& points_lengths,
+                      int64_t k);
 
 std::tuple<at::Tensor, at::Tensor> knn_cpu(const at::Tensor& queries, const at::Tensor& points,
                                            const c10::optional<at::Tensor>& queries_lengths,
@@ -52,8 +52,8 @@ std::tuple<at::Tensor, at::Tensor> knn_cuda(const at::Tensor& queries, const at:
 //   depth  [B, N] dtype of points: camera-frame z of every valid point; 0 for padding and non-finite points
 //   pix    [B, N] int64 flat pixel index v * W + u, -1 for padding, non-finite points, z <= 0 or outside the grid
 void check_project_points_inputs(const at::Tensor& points, const at::Tensor& intrinsics,
-                                 const c10::optional<at::Tensor>& extrinsics,
-                                 const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width);
+                                 const c10::optional<at::Tensor>& extrinsics, const c10::optional<at::Tensor>& lengths,
+                                 int64_t height, int64_t width);
 // Value checks that read the tensors (finite, invertible intrinsics; finite extrinsics; lengths in [0, N]):
 // always on the CPU; for CUDA tensors the Python wrapper runs them when validation is on.
 void check_project_points_values_cpu(const at::Tensor& points, const at::Tensor& intrinsics,
@@ -96,8 +96,8 @@ Reduce parse_scatter_reduce(c10::string_view reduce, const char* op);
 //   reduce    "sum" | "mean" | "max" over the points of a pixel
 // Returns [B, C, H, W] contiguous, dtype of features; pixels without points are 0. float16/bfloat16 accumulate
 // in float32.
-void check_scatter_to_image_inputs(const at::Tensor& features, const at::Tensor& pix, int64_t height,
-                                   int64_t width, c10::string_view reduce);
+void check_scatter_to_image_inputs(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
+                                   c10::string_view reduce);
 
 // Gradient of scatter_to_image w.r.t. features.
 // Args:
@@ -144,8 +144,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> project_points_cuda(const at::Ten
                                                                    const c10::optional<at::Tensor>& extrinsics,
                                                                    const c10::optional<at::Tensor>& lengths,
                                                                    int64_t height, int64_t width);
-std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, const at::Tensor& depth,
-                                                     int64_t height, int64_t width, c10::string_view reduce);
+std::tuple<at::Tensor, at::Tensor> sparse_depth_cuda(const at::Tensor& pix, const at::Tensor& depth, int64_t height,
+                                                     int64_t width, c10::string_view reduce);
 at::Tensor scatter_to_image_cuda(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
                                  c10::string_view reduce);
 at::Tensor scatter_to_image_backward_cuda(const at::Tensor& grad_out, const at::Tensor& pix,
@@ -173,12 +173,12 @@ void check_densify_inputs(const at::Tensor& uv, const at::Tensor& depth, const c
                           int64_t height, int64_t width, int64_t sectors, double power);
 
 std::tuple<at::Tensor, at::Tensor> densify_cpu(const at::Tensor& uv, const at::Tensor& depth,
-                                               const c10::optional<at::Tensor>& lengths, int64_t height,
-                                               int64_t width, int64_t sectors, double power);
+                                               const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width,
+                                               int64_t sectors, double power);
 #ifdef PF_WITH_CUDA
 std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::Tensor& depth,
-                                                const c10::optional<at::Tensor>& lengths, int64_t height,
-                                                int64_t width, int64_t sectors, double power);
+                                                const c10::optional<at::Tensor>& lengths, int64_t height, int64_t width,
+                                                int64_t sectors, double power);
 #endif
 
 // ---- fkaconv: the alignment MLP + aggregation of FKAConv (docs/fkaconv.md) ------------------------------------
@@ -196,8 +196,8 @@ std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::
 
 // Input checks shared by both backends (messages mirrored by the fake kernels in pointfusion/ops/fkaconv.py).
 void check_fkaconv_inputs(const char* op, const at::Tensor* x, const at::Tensor& u, const at::Tensor& w,
-                          const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-                          const at::Tensor& fc2, const at::Tensor* norm2, const at::Tensor* fc3);
+                          const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
+                          const at::Tensor* norm2, const at::Tensor* fc3);
 // Shape/dtype/device check of a gradient or saved tensor against the expected sizes.
 void check_fkaconv_like(const char* op, const char* name, const at::Tensor& t, at::IntArrayRef sizes,
                         const at::Tensor& u);
@@ -210,44 +210,40 @@ std::vector<at::Tensor> fkaconv_reduce_partials(const at::Tensor& partial, int64
 // Per-row statistics of the layer-2 pre-activations z2 over the valid entries of each row.
 // Returns (mean, m2), both [B, M, S]: the mean and the sum of squared deviations from it (Chan's partials;
 // 0 for a row without valid entries).
-std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w,
-                                                     const at::Tensor& idx, const at::Tensor& fc1,
-                                                     const at::Tensor& norm1, const at::Tensor& fc2);
+std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                                     const at::Tensor& fc1, const at::Tensor& norm1,
+                                                     const at::Tensor& fc2);
 // Backward of fkaconv_stats. mean is the saved forward output. Returns (grad_u, grad_w, grad_fc1,
 // grad_norm1, grad_fc2) with the shapes of (u, w, fc1, norm1, fc2).
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cpu(
     const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
-    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-    const at::Tensor& fc2);
+    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2);
 // F[b, m, s, c] = sum_k x[b, idx[b, m, k], c] * A[b, m, k, s], A the alignment weights of the MLP.
 //   x [B, N, Cin] (points-major). Returns F [B, M, S, Cin]; 0 for a row without valid entries.
-at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
-                                 const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-                                 const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3);
+at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                 const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
+                                 const at::Tensor& norm2, const at::Tensor& fc3);
 // Backward of fkaconv_aggregate: grad_F [B, M, S, Cin]. Returns (grad_x, grad_u, grad_w, grad_fc1, grad_norm1,
 // grad_fc2, grad_norm2, grad_fc3) with the shapes of the corresponding inputs.
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
-fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u,
-                               const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1,
-                               const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor& norm2,
-                               const at::Tensor& fc3);
+fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
+                               const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                               const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3);
 
 #ifdef PF_WITH_CUDA
-std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cuda(const at::Tensor& u, const at::Tensor& w,
-                                                      const at::Tensor& idx, const at::Tensor& fc1,
-                                                      const at::Tensor& norm1, const at::Tensor& fc2);
+std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cuda(const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                                      const at::Tensor& fc1, const at::Tensor& norm1,
+                                                      const at::Tensor& fc2);
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cuda(
     const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
-    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-    const at::Tensor& fc2);
-at::Tensor fkaconv_aggregate_cuda(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
-                                  const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
-                                  const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3);
+    const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2);
+at::Tensor fkaconv_aggregate_cuda(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
+                                  const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
+                                  const at::Tensor& norm2, const at::Tensor& fc3);
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
-fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u,
-                                const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1,
-                                const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor& norm2,
-                                const at::Tensor& fc3);
+fkaconv_aggregate_backward_cuda(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
+                                const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
+                                const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3);
 #endif
 
 }  // namespace pointfusion

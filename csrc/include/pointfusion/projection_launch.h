@@ -20,8 +20,8 @@ namespace cuda {
 //   depth       [B, N]: camera-frame z of every valid point, 0 for padding and non-finite points
 template <typename T>
 cudaError_t project_points_launch(const T* points, const T* intrinsics, int64_t k_stride, const T* extrinsics,
-                                  int64_t e_stride, const int64_t* lengths, int64_t B, int64_t N, int64_t H,
-                                  int64_t W, int64_t* pix, T* uv, T* depth, cudaStream_t stream);
+                                  int64_t e_stride, const int64_t* lengths, int64_t B, int64_t N, int64_t H, int64_t W,
+                                  int64_t* pix, T* uv, T* depth, cudaStream_t stream);
 
 // Z-buffer: the smallest depth per pixel. Deterministic: an integer atomicMin on the depth's bits (the bits of
 // positive floats order like the floats), then one pass that turns the bits back into depths.
@@ -30,8 +30,8 @@ cudaError_t project_points_launch(const T* points, const T* intrinsics, int64_t 
 //   depth_map  [B, P]: the minimum depth, 0 for an empty pixel (also the scratch of the running minimum)
 //   mask       [B, P] bool: true where a point landed
 template <typename T>
-cudaError_t sparse_depth_min_launch(const int64_t* pix, const T* depth, int64_t B, int64_t N, int64_t P,
-                                    T* depth_map, bool* mask, cudaStream_t stream);
+cudaError_t sparse_depth_min_launch(const int64_t* pix, const T* depth, int64_t B, int64_t N, int64_t P, T* depth_map,
+                                    bool* mask, cudaStream_t stream);
 
 }  // namespace cuda
 }  // namespace pointfusion

@@ -18,12 +18,11 @@ namespace pointfusion {
 Reduce scatter_to_image_entry(const at::Tensor& features, const at::Tensor& pix, int64_t height, int64_t width,
                               c10::string_view reduce, c10::DeviceType backend);
 Reduce scatter_to_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix,
-                                       const c10::optional<at::Tensor>& features,
-                                       const c10::optional<at::Tensor>& out, c10::string_view reduce,
-                                       c10::DeviceType backend);
+                                       const c10::optional<at::Tensor>& features, const c10::optional<at::Tensor>& out,
+                                       c10::string_view reduce, c10::DeviceType backend);
 void gather_from_image_entry(const at::Tensor& image, const at::Tensor& pix, c10::DeviceType backend);
-void gather_from_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height,
-                                      int64_t width, c10::DeviceType backend);
+void gather_from_image_backward_entry(const at::Tensor& grad_out, const at::Tensor& pix, int64_t height, int64_t width,
+                                      c10::DeviceType backend);
 
 // ---- kernel arguments (inputs already checked by an entry)
 // The reduce-scatter of values [B, C, N] into out [B, C, H, W] (contiguous, uninitialised).

@@ -43,22 +43,22 @@ cudaError_t pixel_counts_launch(const int64_t* pix, int64_t B, int64_t N, int64_
 // out [B, C, P] contiguous: reduce ("sum", "mean", "max") of features [B, C, N] over each pixel's points in
 // index order; 0 for an empty pixel. One thread per (batch, group of channels, pixel).
 template <typename T>
-cudaError_t scatter_launch(const T* features, const PixelSegments& segments, int64_t B, int64_t C, int64_t N,
-                           int64_t P, Reduce reduce, T* out, cudaStream_t stream);
+cudaError_t scatter_launch(const T* features, const PixelSegments& segments, int64_t B, int64_t C, int64_t N, int64_t P,
+                           Reduce reduce, T* out, cudaStream_t stream);
 
 // out [B, C, N] contiguous: image at the points' pixels, divided by counts[b * P + p] when counts is not null,
 // 0 where there is no pixel. channels_fastest walks c fastest (coalesced reads of a channels-last image).
 template <typename T>
-cudaError_t gather_launch(const T* image, int64_t sB, int64_t sC, int64_t sP, bool channels_fastest,
-                          const int64_t* pix, const int32_t* counts, int64_t B, int64_t C, int64_t N, int64_t P,
-                          T* out, cudaStream_t stream);
+cudaError_t gather_launch(const T* image, int64_t sB, int64_t sC, int64_t sP, bool channels_fastest, const int64_t* pix,
+                          const int32_t* counts, int64_t B, int64_t C, int64_t N, int64_t P, T* out,
+                          cudaStream_t stream);
 
 // Gradient of the "max" scatter: grad_features [B, C, N] contiguous gets, for every point equal to its pixel's
 // maximum out [B, C, P], grad (strided image) / (number of such points), and 0 elsewhere.
 template <typename T>
 cudaError_t scatter_max_backward_launch(const T* grad, int64_t sB, int64_t sC, int64_t sP, const T* features,
-                                        const T* out, const PixelSegments& segments, int64_t B, int64_t C,
-                                        int64_t N, int64_t P, T* grad_features, cudaStream_t stream);
+                                        const T* out, const PixelSegments& segments, int64_t B, int64_t C, int64_t N,
+                                        int64_t P, T* grad_features, cudaStream_t stream);
 
 // Gradient of gather_from_image with float atomics (fast, not deterministic): acc [B, C, P] (A = float, or
 // double for T = double) = sum of grad_out [B, C, N] contiguous over each pixel's points.
