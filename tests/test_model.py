@@ -76,6 +76,32 @@ def test_ragged_and_invalid_points_are_ignored():
     torch.testing.assert_close(out[1], ref[1], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("preset", ["fill", "paper"])
+def test_points_given_twice_change_nothing(preset):
+    # exact copies are dropped before the 3D branch (they would change its neighbourhoods: 1.5% on real frames)
+    torch.manual_seed(0)
+    model = perturb_depth_heads(small(**({} if preset == "fill" else {"prior": "none"}))).eval()
+    H, W = 32, 40
+    K = camera(2, H, W)
+    pts = points_in_view(2, 30, K, H, W)
+    rgb = torch.rand(2, 3, H, W)
+    ref = model(rgb, pts, K, lengths=torch.tensor([30, 12]))["depth"]
+    twice = torch.cat([pts, pts.flip(1)], 1)                # the copies in another order, after the originals
+    lengths = torch.tensor([60, 60])
+    twice[1, 12:30] = float("nan")                          # sample 1: its 12 points, then invalid ones, then copies
+    twice[1, 30:48] = float("nan")
+    out = model(rgb, twice, K, lengths=lengths)["depth"]
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+
+
+def test_repeats_marks_later_copies_only():
+    from pointfusion.models.pointfusion import _repeats
+
+    p = torch.tensor([[[1.0, 2, 3], [4, 5, 6], [1, 2, 3], [1, 2, 4], [4, 5, 6], [1, 2, 3]],
+                      [[0.0, 0, 1], [0, 1, 0], [1, 0, 0], [0, 0, 1], [float("nan"), 0, 1], [float("nan"), 0, 1]]])
+    assert _repeats(p).tolist() == [[False, False, True, False, True, True], [False, False, False, True, False, False]]
+
+
 def test_scale_equivariance():
     torch.manual_seed(0)
     model = small().eval()

@@ -86,6 +86,20 @@ class PointBranch(nn.Module):
         return ops.scatter_to_image(x, pix, feat.shape[-2:], reduce="mean")  # [B, C, H, W], 0 where no point
 
 
+def _repeats(points: Tensor) -> Tensor:
+    """[B, N] bool: the point equals (x, y and z) a point of lower index in its cloud. Stable sorts by z, y, then x
+    bring equal points together with the lowest index first."""
+    B, N = points.shape[:2]
+    order = torch.arange(N, device=points.device).expand(B, N)
+    for c in (2, 1, 0):
+        key = torch.gather(points[..., c], 1, order)
+        order = torch.gather(order, 1, torch.sort(key, dim=1, stable=True).indices)
+    p = torch.gather(points, 1, order.unsqueeze(-1).expand(B, N, 3))
+    same = torch.zeros(B, N, dtype=torch.bool, device=points.device)
+    same[:, 1:] = (p[:, 1:] == p[:, :-1]).all(-1)
+    return torch.zeros_like(same).scatter(1, order, same)
+
+
 class FusionNet(nn.Module):
     """One Fusion-Net: encoder (2D + 3D branches), confidence predictor, decoder, refinement."""
 
@@ -298,13 +312,15 @@ class PointFusion(nn.Module):
 
     def _prepare_points(self, points: Tensor, K: Tensor, size, lengths: Optional[Tensor]):
         """Projects at full resolution, compacts the points that land in the image to the front (fixed N), and
-        computes the depth unit (median valid depth, 1 without points)."""
+        computes the depth unit (median valid depth, 1 without points). Exact copies of an earlier point are
+        dropped: a point given twice carries no more information, and it would change the 3D branch's
+        neighbourhoods."""
         B, N = points.shape[:2]
         points = points.float()
         if N == 0:
             return points, torch.zeros(B, dtype=torch.long, device=points.device), points.new_ones(B)
         proj = ops.project_points(points, K.float(), size, lengths=lengths)
-        valid = proj.pix >= 0                                                   # [B, N]
+        valid = (proj.pix >= 0) & ~_repeats(points)                             # [B, N]
         order = torch.sort((~valid).to(torch.int8), dim=1, stable=True).indices
         pts = torch.gather(points, 1, order.unsqueeze(-1).expand(B, N, 3))
         n_valid = valid.sum(1)
