@@ -36,8 +36,8 @@ from torch import Tensor, nn
 from . import checkpoint as ckpt
 from . import ops
 
-__all__ = ["Prediction", "predict", "run_model", "working_side", "load_model", "SHIPPED", "default_checkpoint",
-           "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
+__all__ = ["Prediction", "predict", "run_model", "working_side", "depth_confidence", "load_model", "SHIPPED",
+           "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
 
 DEFAULT_MAX_SIDE = 320
 """Working resolution (longer side, pixels) of ``max_side="auto"`` for a model that does not record the size it was
@@ -64,8 +64,8 @@ class Prediction:
 
     Attributes:
         depth: float32 [H, W] depth (z, not ray length) in the points' unit, > 0 everywhere.
-        confidence: float32 [H, W] in (0, 1), the finest Fusion-Net's confidence (ones for a model without the
-            confidence branch).
+        confidence: float32 [H, W] in (0, 1], low at depth edges and far from the points
+            (:func:`depth_confidence`).
     """
 
     depth: np.ndarray
@@ -316,6 +316,45 @@ def _check_max_side(max_side, who: str) -> None:
                          f"{max_side!r}")
 
 
+CONFIDENCE_WINDOW = 9
+"""Side (pixels) of the window of :func:`depth_confidence`'s local log-depth spread."""
+CONFIDENCE_SCALE = 0.01
+"""Spread (log depth, about 1% of depth) at which :func:`depth_confidence` is 0.5 beside a point."""
+
+
+@torch.no_grad()
+def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor:
+    """How far a predicted depth can be trusted, from where the error of depth completion lies: at depth edges,
+    and far from the points.
+
+    ``spread`` is the standard deviation of log(depth) in the :data:`CONFIDENCE_WINDOW` window around the pixel
+    (large on and beside an edge, whose side the model may have got wrong), ``far`` = 1 + distance to the nearest
+    point / the points' mean spacing sqrt(H W / n); the confidence is ``1 / (1 + spread * far /``
+    :data:`CONFIDENCE_SCALE` ``)``. A sample without points has ``far`` = 1 + the image diagonal / its side.
+    Measured with scripts/model_checks.py on 8 TUM fr1/rpy frames (docs/results.md, session 5): the more
+    confident half of the pixels has on average 0.48x / 0.23x / 0.15x the RMSE of the other half at 32 / 200 / 500
+    uniform points (the model's own blending gate, returned before: 0.79-0.94x).
+
+    Args:
+        depth: [B, 1, H, W] positive. distance: [B, 1, H, W] pixels to the nearest point (inf without points).
+        lengths: int64 [B] points per sample.
+
+    Returns:
+        [B, 1, H, W] float32 in (0, 1].
+    """
+    H, W = depth.shape[-2:]
+    # float64 and centred: E[x^2] - E[x]^2 cancels, and float32 would leave ~3e-4 of noise in the spread
+    logd = torch.log(depth.double().clamp_min(1e-12))
+    logd = logd - logd.mean(dim=(-2, -1), keepdim=True)
+    k = CONFIDENCE_WINDOW
+    mean = F.avg_pool2d(logd, k, 1, k // 2, count_include_pad=False)
+    spread = (F.avg_pool2d(logd * logd, k, 1, k // 2, count_include_pad=False) - mean * mean).clamp_min(0).sqrt()
+    spacing = (H * W / lengths.clamp_min(1).float()).sqrt().view(-1, 1, 1, 1).to(depth.device)
+    dist = torch.where(torch.isfinite(distance), distance.float(), math.hypot(H, W))
+    far = 1 + dist / spacing
+    return (1 / (1 + spread.float() * far / CONFIDENCE_SCALE)).float()
+
+
 def working_side(model: nn.Module, max_side: Union[int, str, None]) -> Optional[int]:
     """The longer side, in pixels, that :func:`run_model` runs ``model`` at for ``max_side``; None: full size."""
     _check_max_side(max_side, "pointfusion.run_model")
@@ -345,43 +384,44 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
         lengths: optional int64 [B], valid points per sample.
 
     Returns:
-        dict with ``depth`` and ``confidence`` [B, 1, H, W] float32 and, for the fill model, ``fill`` [B, 1, H, W]
-        (the fill at the input's size, 0 where a sample has no point); on the CPU when upsampled (the bilateral
-        upsampling runs there), else on the model's device.
+        dict with ``depth`` and ``confidence`` (:func:`depth_confidence`) [B, 1, H, W] float32 and, for the fill
+        model, ``fill`` [B, 1, H, W] (the fill at the input's size, 0 where a sample has no point); on the CPU when
+        upsampled (the bilateral upsampling runs there), else on the model's device.
     """
     side = working_side(model, max_side)
     B, _, H, W = rgb.shape
     K = intrinsics.expand(B, 3, 3) if intrinsics.dim() == 2 else intrinsics
     kw = {} if lengths is None else {"lengths": lengths}
-    if not side or max(H, W) <= side:
-        out = model(rgb, points, K, **kw)
-        result = {"depth": out["depth"].float(), "confidence": out["confidence"].float()}
-        if "fill" in out:
-            result["fill"] = out["fill"].float()
-        return result
-    s = side / max(H, W)
-    h, w = max(1, round(H * s)), max(1, round(W * s))
-    rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
-    K_lo = torch.stack([_area_intrinsics(k, w / W, h / H) for k in K])
-    out = model(rgb_lo, points, K_lo, **kw)
-    depth_lo, conf_lo = out["depth"].float().cpu(), out["confidence"].float().cpu()
-    rgb_lo, rgb_hi = rgb_lo.float().cpu(), rgb.float().cpu()
-    fill_lo = out["fill"].float().cpu() if "fill" in out else None
-    if fill_lo is not None:
-        sectors = getattr(getattr(model, "config", None), "fill_sectors", 4)
-        fill = ops.densify(points.detach().float().cpu(), K.float().cpu(), (H, W), sectors=sectors,
-                           lengths=None if lengths is None else lengths.cpu()).depth
-    depth, conf = torch.empty(B, 1, H, W), torch.empty(B, 1, H, W)
-    for b in range(B):
-        if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((fill[b] > 0).all()):
-            corr = torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0])
-            corr, conf[b, 0] = upsample_depth(corr, rgb_lo[b], rgb_hi[b], others=(conf_lo[b, 0],))
-            depth[b, 0] = fill[b, 0] * torch.exp(corr)
-        else:  # the paper's network, or no point in this sample: the depth itself
-            depth[b, 0], conf[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb_hi[b], others=(conf_lo[b, 0],))
-    result = {"depth": depth, "confidence": conf}
-    if fill_lo is not None:
-        result["fill"] = fill
+    is_fill = getattr(getattr(model, "config", None), "prior", "none") == "fill"
+    sectors = getattr(getattr(model, "config", None), "fill_sectors", 4)
+    small = not side or max(H, W) <= side
+    if small:
+        depth = model(rgb, points, K, **kw)["depth"].float()
+    else:
+        s = side / max(H, W)
+        h, w = max(1, round(H * s)), max(1, round(W * s))
+        rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
+        K_lo = torch.stack([_area_intrinsics(k, w / W, h / H) for k in K])
+        out = model(rgb_lo, points, K_lo, **kw)
+        depth_lo = out["depth"].float().cpu()
+        fill_lo = out["fill"].float().cpu() if is_fill else None
+        rgb_lo, rgb = rgb_lo.float().cpu(), rgb.float().cpu()
+        points, K = points.cpu(), K.cpu()
+        lengths = None if lengths is None else lengths.cpu()
+    # the fill (and distance to the nearest point) at the input's size; also what the confidence needs
+    dense = ops.densify(points.detach().float(), K.float(), (H, W), sectors=sectors, lengths=lengths)
+    if not small:
+        depth = torch.empty(B, 1, H, W)
+        for b in range(B):
+            if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((dense.depth[b] > 0).all()):
+                corr = torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0])
+                depth[b, 0] = dense.depth[b, 0] * torch.exp(upsample_depth(corr, rgb_lo[b], rgb[b]))
+            else:  # the paper's network, or no point in this sample: the depth itself
+                depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb[b])
+    n = (ops.project_points(points.detach().float(), K.float(), (H, W), lengths=lengths).pix >= 0).sum(1)
+    result = {"depth": depth, "confidence": depth_confidence(depth, dense.distance, n)}
+    if is_fill:
+        result["fill"] = dense.depth
     return result
 
 

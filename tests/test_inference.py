@@ -64,7 +64,7 @@ def test_predict_on_a_real_frame(tiny_checkpoint):
     assert pred.depth.shape == pred.confidence.shape == (H, W)
     assert pred.depth.dtype == pred.confidence.dtype == np.float32
     assert np.isfinite(pred.depth).all() and (pred.depth > 0).all()
-    assert ((pred.confidence > 0) & (pred.confidence < 1)).all()
+    assert ((pred.confidence > 0) & (pred.confidence <= 1)).all()
     # the two rgb conventions agree; torch inputs work too
     rgb_t = torch.from_numpy(rgb).permute(2, 0, 1).float() / 255
     pred_t = pointfusion.predict(rgb_t, torch.from_numpy(pts), torch.from_numpy(K), checkpoint=tiny_checkpoint,

@@ -12,7 +12,8 @@ from tiny_model import REAL, tiny_checkpoint  # noqa: E402,F401
 
 import pointfusion  # noqa: E402
 from pointfusion import ops  # noqa: E402
-from pointfusion.inference import DEFAULT_MAX_SIDE, run_model, upsample_depth, working_side  # noqa: E402
+from pointfusion.inference import (DEFAULT_MAX_SIDE, depth_confidence, run_model, upsample_depth,  # noqa: E402
+                                   working_side)
 from pointfusion.models import PointFusion  # noqa: E402
 
 
@@ -52,9 +53,11 @@ def test_paper_model_depth_is_upsampled_from_the_working_resolution():
     K_lo[1, 2] = (K[1, 2] + 0.5) * 0.5 - 0.5
     K_lo[2, 2] = 1
     ref = model(lo, pts, K_lo[None])
-    want, want_conf = upsample_depth(ref["depth"][0, 0], lo[0], rgb[0], others=(ref["confidence"][0, 0],))
+    want = upsample_depth(ref["depth"][0, 0], lo[0], rgb[0])
     torch.testing.assert_close(out["depth"][0, 0], want, rtol=1e-4, atol=1e-5)
-    torch.testing.assert_close(out["confidence"][0, 0], want_conf, rtol=1e-4, atol=1e-5)
+    dist = ops.densify(pts, K, (48, 64)).distance
+    torch.testing.assert_close(out["confidence"], depth_confidence(want[None, None], dist, torch.tensor([40])))
+    assert "fill" not in out
 
 
 def test_small_images_and_full_size_run_as_they_are():
@@ -75,6 +78,22 @@ def test_samples_without_points_fall_back_to_the_depth():
     assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
     fill = ops.densify(pts, K, (48, 64), sectors=model.config.fill_sectors).depth
     torch.testing.assert_close(out["depth"][:1], fill, rtol=1e-5, atol=0)
+
+
+def test_confidence_is_low_at_edges_and_far_from_points():
+    H, W = 40, 60
+    depth = torch.full((1, 1, H, W), 2.0)
+    depth[..., 30:] = 4.0                                         # an edge at column 30
+    yy, xx = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    dist = ((xx - 10.0) ** 2 + (yy - 20.0) ** 2).sqrt()[None, None]  # one point at (10, 20)
+    c = depth_confidence(depth, dist, torch.tensor([1]))
+    assert c.shape == (1, 1, H, W) and bool(((c > 0) & (c <= 1)).all())
+    torch.testing.assert_close(c[..., :25], torch.ones(1, 1, H, 25))  # flat: no spread, fully confident
+    assert float(c[0, 0, 20, 30]) < 0.05                          # on the edge
+    far = depth_confidence(depth, dist + 100, torch.tensor([1]))
+    assert bool((far[..., 26:34] < c[..., 26:34]).all())            # farther from every point: less confident
+    none = depth_confidence(depth, torch.full_like(dist, float("inf")), torch.tensor([0]))
+    assert bool(torch.isfinite(none).all()) and bool((none <= c).all())
 
 
 def test_working_side_auto_and_errors():
