@@ -316,6 +316,12 @@ def _check_max_side(max_side, who: str) -> None:
                          f"{max_side!r}")
 
 
+CORRECTION_FADE = 3.0
+"""Within this many working-resolution pixels of the nearest point, :func:`run_model` fades the fill model's
+upsampled correction linearly to 0 at the point: there the full-resolution fill is (close to) the measurement,
+finer than the grid the correction was computed on. Chosen on 12 TUM fr1/rpy frames (docs/results.md, session 5:
+uniform points -0.1 / -1.5 / -3.6 / -6.8% RMSE at 32 / 200 / 500 / 2000, SfM-like 0 / -0.1 / 0 / +2.2%)."""
+
 CONFIDENCE_WINDOW = 9
 """Side (pixels) of the window of :func:`depth_confidence`'s local log-depth spread."""
 CONFIDENCE_SCALE = 0.01
@@ -372,7 +378,8 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     The image is area-downsampled so that its longer side is :func:`working_side` (the intrinsics with it) and
     the model runs there. For the fill model, the correction it made, log(depth) - log(fill) at the working
     resolution, is upsampled and applied to :func:`pointfusion.ops.densify` of the points at the input
-    resolution (the model's sectors), so the fill's full-resolution detail around every point is kept; for other
+    resolution (the model's sectors), faded out within :data:`CORRECTION_FADE` working pixels of each point, so
+    the fill's full-resolution detail around every point is kept; for other
     models, and samples without a point, the depth itself is upsampled. Upsampling: :func:`upsample_depth` (joint
     bilateral, guided by ``rgb``). Images no larger than the working side run as they are.
 
@@ -414,8 +421,9 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
         depth = torch.empty(B, 1, H, W)
         for b in range(B):
             if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((dense.depth[b] > 0).all()):
-                corr = torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0])
-                depth[b, 0] = dense.depth[b, 0] * torch.exp(upsample_depth(corr, rgb_lo[b], rgb[b]))
+                corr = upsample_depth(torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0]), rgb_lo[b], rgb[b])
+                fade = (dense.distance[b, 0] * (side / max(H, W)) / CORRECTION_FADE).clamp(max=1)
+                depth[b, 0] = dense.depth[b, 0] * torch.exp(fade * corr)
             else:  # the paper's network, or no point in this sample: the depth itself
                 depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb[b])
     n = (ops.project_points(points.detach().float(), K.float(), (H, W), lengths=lengths).pix >= 0).sum(1)

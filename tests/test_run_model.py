@@ -124,3 +124,25 @@ def test_cli_max_side_values(tiny_checkpoint, tmp_path, capsys):
         assert e.value.code == 2
         assert f"argument --max-side: '{bad}': expected 'auto', 0 (full size) or an integer >= 8" in \
             capsys.readouterr().err
+
+
+def test_the_correction_fades_out_at_the_points():
+    from pointfusion.inference import CORRECTION_FADE
+
+    torch.manual_seed(0)
+    model = PointFusion(width=0.125).eval()
+    with torch.no_grad():                                   # a non-zero correction (the heads start at zero)
+        for net in model.nets:
+            net.refine[-1].bias.fill_(0.1)
+    H, W = 48, 64
+    rgb = torch.rand(1, 3, H, W)
+    K = torch.tensor([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
+    uv = torch.tensor([[10.0, 8.0], [50.0, 30.0], [30.0, 40.0]])   # on pixel centres
+    z = torch.tensor([2.0, 3.0, 2.5])
+    pts = torch.stack([(uv[:, 0] - 31.5) * z / 50, (uv[:, 1] - 23.5) * z / 50, z], 1)[None]
+    out = run_model(model, rgb, pts, K, max_side=32)
+    fill = ops.densify(pts, K, (H, W)).depth
+    for (u, v), d in zip(uv.long().tolist(), z.tolist()):
+        assert abs(float(out["depth"][0, 0, v, u]) - d) < 1e-4 * d      # on a point: the measurement
+    far = ops.densify(pts, K, (H, W)).distance >= CORRECTION_FADE * 2  # 2 full pixels per working pixel
+    assert bool((out["depth"][far] != fill[far]).any())               # away from them: corrected
