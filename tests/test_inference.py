@@ -89,7 +89,8 @@ def test_predict_input_errors(tiny_checkpoint, args, match):
         pointfusion.predict(*args, checkpoint=tiny_checkpoint, device="cpu")
 
 
-@pytest.mark.parametrize("name,params", [("pointfusion", 8_853_667), ("pointfusion-small", 576_523)])
+# the shipped checkpoints (add "pointfusion" with its parameter count when a full-width default ships again)
+@pytest.mark.parametrize("name,params", [("pointfusion-small", 576_523)])
 def test_shipped_checkpoints_load_verified_and_predict(name, params):
     """The checkpoints in pointfusion/weights/ (docs/model_card.md): SHA-256 checked on load, the recorded
     architecture, float32 after loading, and a finite positive prediction through predict()."""
@@ -104,5 +105,7 @@ def test_shipped_checkpoints_load_verified_and_predict(name, params):
     pts = np.array([[0.0, 0.0, 2.0], [0.5, 0.2, 3.0], [-0.4, -0.3, 2.5]])
     pred = pointfusion.predict(np.full((32, 48, 3), 128, np.uint8), pts, K, checkpoint=name, device="cpu")
     assert pred.depth.shape == (32, 48) and np.isfinite(pred.depth).all() and (pred.depth > 0).all()
-    if name == "pointfusion":
+    default = "pointfusion" if (inference.WEIGHTS_DIR / "pointfusion" / "model.index.json").is_file() else \
+        "pointfusion-small"
+    if name == default:
         assert inference.default_checkpoint() == inference.WEIGHTS_DIR / name  # checkpoint=None means this one
