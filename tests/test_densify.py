@@ -13,7 +13,9 @@ import torch
 
 import pointfusion
 from pointfusion import reference
+from pointfusion.data import RGBDFolder, uniform_points
 from pointfusion.ops import Densified, densify, densify_uv, project_points
+from pointfusion.reference.densify import BAND_DELTA, BAND_TAU
 
 from conftest import CUDA_SKIP
 from op_tester import ErrorCase, OpSpec, OpTester, Sample
@@ -36,6 +38,11 @@ def _cloud(B, N, H, W, dtype=torch.float32, device="cpu", margin=1.0, seed=0):
 
 
 # ---- the reference itself: hand-computed values ---------------------------------------------------------------------
+def _band(d2, d1):
+    """The band weight of the spec, in float64: clamp(1 - (d2 - d1) / (d1 / 16 + 1 / 16), 0, 1)."""
+    return min(max(1.0 - (d2 - d1) / (BAND_TAU * d1 + BAND_DELTA), 0.0), 1.0)
+
+
 def test_reference_hand_computed():
     uv = torch.tensor([[[0.0, 0.0], [4.0, 0.0]]])
     z = torch.tensor([[1.0, 3.0]])
@@ -43,11 +50,37 @@ def test_reference_hand_computed():
     # pixel 1: d2 = 1 and 9, w = 1 and 1/9: (1 + 3/9) / (1 + 1/9) = 1.2; pixel 2: equal weights: 2
     torch.testing.assert_close(dense[0, 0, 0], torch.tensor([1.0, 1.2, 2.0, 2.8, 3.0]))
     assert torch.equal(dist[0, 0, 0], torch.tensor([0.0, 1.0, 2.0, 1.0, 0.0]))
-    dense1, _ = reference.densify(uv, z, (1, 5), sectors=1)  # nearest point only; pixel 2 ties: lower index
-    assert torch.equal(dense1[0, 0, 0], torch.tensor([1.0, 1.0, 1.0, 3.0, 3.0]))
-    # power 0: the mean of the sector nearests; at pixel 0 both points lie in sector 0 (dx >= 0), at pixel 4 not
+    dense1, _ = reference.densify(uv, z, (1, 5), sectors=1)  # nearest point only; pixel 2 ties: their mean
+    assert torch.equal(dense1[0, 0, 0], torch.tensor([1.0, 1.0, 2.0, 3.0, 3.0]))
+    # power 0: the mean of the sector depths. The sectors are taken around q + (2^-6, 2^-7), so a point on the
+    # pixel's row counts as above it (sy < 0) and one on its column (or centre) as left of it: at pixel 4 both points
+    # lie in the above-left quadrant (the nearest, on the centre, is alone in its band: 3), elsewhere on either side
     dense0, _ = reference.densify(uv, z, (1, 5), sectors=4, power=0.0)
-    torch.testing.assert_close(dense0[0, 0, 0], torch.tensor([1.0, 2.0, 2.0, 2.0, 2.0]))
+    torch.testing.assert_close(dense0[0, 0, 0], torch.tensor([2.0, 2.0, 2.0, 2.0, 3.0]))
+
+
+def test_reference_band_blend_hand_computed():
+    # pixel (0, 0) of an 8 x 8 grid; (3, 4) and (4, 3) both lie in quadrant 0 (sx, sy > 0), at d2 = 25: their mean
+    z = torch.tensor([[1.0, 3.0]], dtype=torch.float64)
+    tie = torch.tensor([[[3.0, 4.0], [4.0, 3.0]]], dtype=torch.float64)
+    for sectors in (1, 4, 8):  # 8: (3, 4) in octant 1, (4, 3) in octant 0, equal weights: the mean too
+        assert float(reference.densify(tie, z, (8, 8), sectors=sectors)[0][0, 0, 0, 0]) == 2.0
+    # a near tie: d2 = 25 and 25.61 blend with g = 1 - 0.61 / (25 / 16 + 1 / 16)
+    near = torch.tensor([[[3.0, 4.0], [4.0, 3.1]]], dtype=torch.float64)
+    g = _band(16 + 3.1 ** 2, 25.0)
+    assert 0.6 < g < 0.65
+    for sectors in (1, 4):
+        got = float(reference.densify(near, z, (8, 8), sectors=sectors)[0][0, 0, 0, 0])
+        assert got == pytest.approx((1.0 + 3.0 * g) / (1.0 + g), rel=1e-14)
+    # outside the band (d2 - d1 >= width): the nearest alone
+    far = torch.tensor([[[3.0, 4.0], [4.0, 3.5]]], dtype=torch.float64)
+    assert _band(16 + 3.5 ** 2, 25.0) == 0.0
+    assert float(reference.densify(far, z, (8, 8), sectors=4)[0][0, 0, 0, 0]) == 1.0
+    # three points at d2 = 50 in quadrant 0: their mean; in octants (1, 7), (5, 5) share octant 1, (7, 1) is in 0
+    three = torch.tensor([[[1.0, 7.0], [5.0, 5.0], [7.0, 1.0]]], dtype=torch.float64)
+    z3 = torch.tensor([[1.0, 2.0, 6.0]], dtype=torch.float64)
+    assert float(reference.densify(three, z3, (8, 8), sectors=4)[0][0, 0, 0, 0]) == 3.0
+    assert float(reference.densify(three, z3, (8, 8), sectors=8)[0][0, 0, 0, 0]) == 3.75
 
 
 @pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=[pytest.mark.cuda, CUDA_SKIP])])
@@ -57,36 +90,46 @@ def test_hand_computed_and_ties(device):
     out = densify_uv(uv, z, (1, 5))
     torch.testing.assert_close(out.depth[0, 0, 0].cpu(), torch.tensor([1.0, 1.2, 2.0, 2.8, 3.0]))
     assert torch.equal(out.distance[0, 0, 0].cpu(), torch.tensor([0.0, 1.0, 2.0, 1.0, 0.0]))
-    # ties go to the lower index, in either order of the points
-    assert torch.equal(densify_uv(uv, z, (1, 5), sectors=1).depth[0, 0, 0].cpu(), torch.tensor([1., 1, 1, 3, 3]))
+    # an exact tie is blended symmetrically: the mean, in either order of the points
+    assert torch.equal(densify_uv(uv, z, (1, 5), sectors=1).depth[0, 0, 0].cpu(), torch.tensor([1., 1, 2, 3, 3]))
     assert torch.equal(densify_uv(uv.flip(1), z.flip(1), (1, 5), sectors=1).depth[0, 0, 0].cpu(),
-                       torch.tensor([1., 1, 3, 3, 3]))
-    # duplicates (same position, different depth): the first one wins in every sector
+                       torch.tensor([1., 1, 2, 3, 3]))
+    # duplicates (same position, different depth): their mean in every sector
     uvd = torch.tensor([[[2.0, 1.0], [2.0, 1.0], [2.0, 1.0]]], device=device)
-    zd = torch.tensor([[5.0, 1.0, 9.0]], device=device)
+    zd = torch.tensor([[5.0, 1.0, 6.0]], device=device)
     for sectors in (1, 4, 8):
-        assert torch.equal(densify_uv(uvd, zd, (3, 5), sectors=sectors).depth.cpu(), torch.full((1, 1, 3, 5), 5.0))
-    # equidistant points in one sector (both at dx >= 0, dy >= 0 of pixel (0, 0)): the lower index
-    uvs = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]], device=device)
-    assert float(densify_uv(uvs, torch.tensor([[2.0, 4.0]], device=device), (2, 2), sectors=4).depth[0, 0, 0, 0]) \
-        == 2.0
-    assert float(densify_uv(uvs.flip(1), torch.tensor([[2.0, 4.0]], device=device), (2, 2),
-                            sectors=4).depth[0, 0, 0, 0]) == 2.0
+        assert torch.equal(densify_uv(uvd, zd, (3, 5), sectors=sectors).depth.cpu(), torch.full((1, 1, 3, 5), 4.0))
+    # equidistant points in one sector: (0, 1) and (1, 0) are at (-1, 0) and (0, -1) of pixel (1, 1), both in the
+    # quadrant sx < 0, sy < 0 of its sector origin (1 + 2^-6, 1 + 2^-7): the mean, in either order
+    uvs = torch.tensor([[[0.0, 1.0], [1.0, 0.0]]], device=device)
+    zs = torch.tensor([[2.0, 4.0]], device=device)
+    for a, b in ((uvs, zs), (uvs.flip(1), zs.flip(1))):
+        assert float(densify_uv(a, b, (2, 2), sectors=4).depth[0, 0, 1, 1]) == 3.0
+    # three equidistant points (d2 = 50) in one quadrant: the band sums over all of them
+    three = torch.tensor([[[1.0, 7.0], [5.0, 5.0], [7.0, 1.0]]], device=device)
+    z3 = torch.tensor([[1.0, 2.0, 6.0]], device=device)
+    for perm in ([0, 1, 2], [2, 0, 1], [1, 2, 0]):
+        p = torch.tensor(perm, device=device)
+        for sectors, want in ((1, 3.0), (4, 3.0), (8, 3.75)):
+            assert float(densify_uv(three[:, p], z3[:, p], (8, 8), sectors=sectors).depth[0, 0, 0, 0]) == want
 
 
 @pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=[pytest.mark.cuda, CUDA_SKIP])])
 def test_points_on_pixel_centres_are_reproduced(device):
+    # sparse (30 of 117 pixels) and dense (every other pixel a point: neighbours 1 px away, exact distance ties all
+    # around): a point's pixel gets its depth, whatever the sector origin's shift and the band do elsewhere
     H, W = 9, 13
     g = torch.Generator().manual_seed(1)
-    pix = torch.randperm(H * W, generator=g)[:30]
-    uv = torch.stack([pix % W, pix // W], -1).double()[None].to(device)
-    z = (torch.rand(1, 30, generator=g, dtype=torch.float64) * 5 + 0.5).to(device)
-    for dtype in (torch.float32, torch.float64):
-        for sectors in (1, 4, 8):
-            out = densify_uv(uv.to(dtype), z.to(dtype), (H, W), sectors=sectors)
-            got = out.depth.view(-1)[pix.to(device)].cpu()
-            torch.testing.assert_close(got, z[0].cpu().to(dtype), rtol=1e-6, atol=0)
-            assert torch.equal(out.distance.view(-1)[pix.to(device)].cpu(), torch.zeros(30, dtype=dtype))
+    for n in (30, 60):
+        pix = torch.randperm(H * W, generator=g)[:n]
+        uv = torch.stack([pix % W, pix // W], -1).double()[None].to(device)
+        z = (torch.rand(1, n, generator=g, dtype=torch.float64) * 5 + 0.5).to(device)
+        for dtype in (torch.float32, torch.float64):
+            for sectors in (1, 4, 8):
+                out = densify_uv(uv.to(dtype), z.to(dtype), (H, W), sectors=sectors)
+                got = out.depth.view(-1)[pix.to(device)].cpu()
+                torch.testing.assert_close(got, z[0].cpu().to(dtype), rtol=1e-6, atol=0)
+                assert torch.equal(out.distance.view(-1)[pix.to(device)].cpu(), torch.zeros(n, dtype=dtype))
 
 
 # ---- kernels vs reference (beyond the tester's samples) ---------------------------------------------------------
@@ -106,6 +149,130 @@ def test_densify_matches_reference_structured(device):
         z = torch.rand(uv.shape[:2], generator=g) + 1.0
         for sectors in (1, 4, 8):
             _assert_matches_reference(uv.to(device), z.to(device), H, W, sectors=sectors)
+
+
+def _degenerate_clouds(H, W, g):
+    """Point sets on which the old rules were discontinuous: points on the integer pixel grid (exact distance ties,
+    points on the quadrant axes and octant diagonals of many pixels), Pythagorean ties around one pixel (up to four
+    points at one distance in one quadrant: the band sums of pass 2), half-integer points, duplicates, and the same
+    with float noise of 1e-5 px. Depths with edges (1 to 5)."""
+    grid = torch.randperm(H * W, generator=g)[: H * W // 3]
+    grid = torch.stack([grid % W, grid // W], -1).double()
+    cx, cy = W // 2, H // 2
+    offs = [(a * sa, b * sb) for a, b in [(1, 0), (0, 1), (1, 1), (2, 2), (3, 4), (4, 3), (0, 5), (5, 0), (1, 7),
+                                         (5, 5), (7, 1), (1, 8), (4, 7), (7, 4), (8, 1), (3, 3)]
+            for sa in (1, -1) for sb in (1, -1)]
+    ties = torch.tensor([(cx + a, cy + b) for a, b in offs if 0 <= cx + a < W and 0 <= cy + b < H], dtype=torch.float64)
+    halves = torch.randint(0, 2 * W, (60, 2), generator=g).double() / 2 - 0.5
+    halves[:, 1] = halves[:, 1].clamp(-0.5, H - 1.0)
+    dup = grid[:20].repeat(3, 1)
+    clouds = [grid, ties, halves, torch.cat([grid, dup]), grid + torch.randn(grid.shape, generator=g,
+                                                                              dtype=torch.float64) * 1e-5]
+    for uv in clouds:
+        z = torch.where(torch.rand(len(uv), generator=g) < 0.5, 1.0, 4.0).double() \
+            + torch.rand(len(uv), generator=g, dtype=torch.float64)
+        yield uv[None], z[None]
+
+
+def test_densify_matches_reference_degenerate(device):
+    # grid-aligned points, exact ties and points on (the old) sector boundaries: the kernel's search (pass 1's two
+    # nearest, pass 2's band sums) gives the reference's values; every sectors, power 0 and 2, float32 and float64
+    H, W = 21, 27
+    g = torch.Generator().manual_seed(12)
+    for uv, z in _degenerate_clouds(H, W, g):
+        for dtype in (torch.float32, torch.float64):
+            for sectors in (1, 4, 8):
+                for power in (2.0, 0.0):
+                    _assert_matches_reference(uv.to(device, dtype), z.to(device, dtype), H, W, sectors=sectors,
+                                              power=power)
+
+
+def _edge_depth_map(H, W, g):
+    """A depth map (metres) with depth edges: a slanted plane and six rectangles at other depths (1 to 5 m)."""
+    yy, xx = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    d = 2.0 + 0.01 * xx + 0.005 * yy
+    for _ in range(6):
+        y0, x0 = int(torch.randint(0, H - 5, (1,), generator=g)), int(torch.randint(0, W - 5, (1,), generator=g))
+        h, w = int(torch.randint(5, H // 2, (1,), generator=g)), int(torch.randint(5, W // 2, (1,), generator=g))
+        d[y0:y0 + h, x0:x0 + w] = float(torch.rand(1, generator=g, dtype=torch.float64)) * 4 + 1
+    return d.float()
+
+
+def _max_change(fill, pts, K, size, sectors, moves):
+    """The largest relative change of the fill of ``pts`` over the point moves (functions of the points)."""
+    a = fill(pts, K, size, sectors)
+    worst = 0.0
+    for move in moves:
+        b = fill(move(pts), K, size, sectors)
+        worst = max(worst, float(((b - a).abs() / a).max()))
+    return worst
+
+
+def _fill3d(pts, K, size, sectors):
+    return densify(pts[None], K, size, sectors=sectors).depth
+
+
+def _moves_3d(step):
+    """Every point moved by ``step`` times its depth along +-x, +-y, +-z."""
+    def move(axis, sign):
+        def f(p):
+            q = p.clone()
+            q[:, axis] += sign * step * p[:, 2]
+            return q
+        return f
+    return [move(a, s) for a in range(3) for s in (1.0, -1.0)]
+
+
+def test_fill_is_stable_on_grid_sampled_clouds():
+    # Issue 12: points sampled from depth maps sit on pixel centres up to float noise, where the old rules were
+    # discontinuous (equidistant points, points on a sector boundary: 17-93% jumps for 1 um moves on TUM frames).
+    # Now moving every point by 1e-6 of its depth (f = 100 px: ~1e-4 px in the image) or by 1e-4 px in uv changes
+    # no pixel by more than 1e-3 (measured: 6e-4 with 4 sectors, 2e-4 with 8). With one sector the pixel is that
+    # sector's band blend alone, whose slope is not diluted by other sectors: <= 1e-2 (measured 2.5e-3).
+    g = torch.Generator().manual_seed(5)
+    worst = {1: 0.0, 4: 0.0, 8: 0.0}
+    for H, W in ((48, 64), (96, 128)):
+        for frac in (0.005, 0.05, 0.5):
+            d = _edge_depth_map(H, W, g)
+            K = torch.tensor([[100.0, 0, (W - 1) / 2], [0, 100.0, (H - 1) / 2], [0, 0, 1]])
+            pts = uniform_points(d, K, max(3, int(frac * H * W)), generator=g)
+            proj = project_points(pts[None], K, (H, W))
+            uv, z = proj.uv[0], proj.depth[0]
+
+            def fill_uv(p, K, size, sectors, z=z):
+                return densify_uv(p[None], z[None], size, sectors=sectors).depth
+
+            uv_moves = [lambda p, d=d_: p + torch.tensor(d) for d_ in [(1e-4, 0.0), (-1e-4, 0.0), (0.0, 1e-4),
+                                                                        (0.0, -1e-4), (1e-4, -1e-4)]]
+            for sectors in (1, 4, 8):
+                m3 = _max_change(_fill3d, pts, K, (H, W), sectors, _moves_3d(1e-6))
+                m2 = _max_change(fill_uv, uv, None, (H, W), sectors, uv_moves)
+                # the depths moved by 1e-6 relative: the fill is linear in them
+                mz = float(((densify_uv(uv[None], z[None] * (1 + 1e-6), (H, W), sectors=sectors).depth
+                             - fill_uv(uv, None, (H, W), sectors)).abs() / fill_uv(uv, None, (H, W), sectors)).max())
+                worst[sectors] = max(worst[sectors], m3, m2, mz)
+    print("max relative change per sectors:", {s: f"{w:.1e}" for s, w in worst.items()})
+    assert worst[4] <= 1e-3 and worst[8] <= 1e-3, worst
+    assert worst[1] <= 1e-2, worst
+
+
+def test_fill_is_stable_on_the_real_frame():
+    # the bundled TUM RGB-D frame (depth 1.5-9.3 m), points drawn as pointfusion eval draws them (uniform, at pixel
+    # centres), every point moved by 1 um along +-x, +-y, +-z (up to ~4e-4 px at f = 525): measured 4.5e-4; the old
+    # rules changed pixels by 17-93% on the TUM fr1/rpy frames
+    from tiny_model import TUM
+
+    frame = RGBDFolder(TUM)[0]
+    d, K = frame["depth"][0], frame["intrinsics"].float()
+    H, W = d.shape
+    worst = 0.0
+    for n in (200, 2000):
+        pts = uniform_points(d, K, n, generator=torch.Generator().manual_seed(n))
+        for sectors in (4, 8):
+            um = [lambda p, a=a, s=s: p + s * 1e-6 * torch.eye(3)[a] for a in range(3) for s in (1.0, -1.0)]
+            worst = max(worst, _max_change(_fill3d, pts, K, (H, W), sectors, um))
+    print(f"max relative change, 1 um: {worst:.1e}")
+    assert worst <= 1e-3
 
 
 def test_densify_empty_inputs(device):
@@ -178,7 +345,10 @@ def test_use_reference_switch():
 
 # ---- scipy griddata --------------------------------------------------------------------------------------------------
 def test_one_sector_is_griddata_nearest():
+    # one sector: the nearest point, except where another point lies in its band (then a blend): wherever scipy's
+    # second nearest is clearly outside the band, the fill is griddata's nearest exactly, elsewhere the reference
     scipy_interp = pytest.importorskip("scipy.interpolate")
+    scipy_spatial = pytest.importorskip("scipy.spatial")
     H, W = 30, 41
     g = torch.Generator().manual_seed(4)
     uv = torch.rand(1, 120, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H]) - 0.5
@@ -186,7 +356,12 @@ def test_one_sector_is_griddata_nearest():
     out = densify_uv(uv, z, (H, W), sectors=1)
     vv, uu = np.mgrid[0:H, 0:W]
     want = scipy_interp.griddata(uv[0].numpy(), z[0].numpy(), (uu, vv), method="nearest")
-    np.testing.assert_array_equal(out.depth[0, 0].numpy(), want)     # random positions: no ties
+    dd, _ = scipy_spatial.cKDTree(uv[0].numpy()).query(np.stack([uu.ravel(), vv.ravel()], 1), k=2)
+    d1, d2 = dd[:, 0] ** 2, dd[:, 1] ** 2
+    alone = ((d2 - d1) > (BAND_TAU * d1 + BAND_DELTA) * (1 + 1e-9)).reshape(H, W)   # random positions: no ties
+    assert alone.mean() > 0.8
+    np.testing.assert_array_equal(out.depth[0, 0].numpy()[alone], want[alone])
+    _assert_matches_reference(uv, z, H, W, sectors=1)
 
 
 def test_rmse_within_10_percent_of_linear_on_synthetic_frames():

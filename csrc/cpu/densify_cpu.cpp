@@ -1,6 +1,7 @@
 // CPU kernel of pointfusion::densify and its registration. Per cloud, the valid points are bucketed into a uniform
-// grid of cells (a stable counting sort, so each cell keeps its points in index order) with a table of cell counts
-// for rectangle sums; then every pixel runs the exact ring search of densify_common.h, parallel over pixels.
+// grid of cells (a stable counting sort, so each cell keeps its points in index order: the order of the CUDA glue's
+// stable sort, so both backends visit, and sum, a pixel's points in the same order) with a table of cell counts for
+// rectangle sums; then every pixel runs the exact ring search of densify_common.h, parallel over pixels.
 //
 // Threads: at::parallel_for runs serially in this extension (it is built without -fopenmp, and ATen's OpenMP
 // backend compiles its parallel region only under _OPENMP), so the work is spread with parallel_chunks below over
@@ -74,7 +75,7 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
   const int64_t cs = densify_cell_size(H, W, N);
   const int64_t GW = (W + cs - 1) / cs, GH = (H + cs - 1) / cs, cells = GW * GH, ccount = (GW + 1) * (GH + 1);
   std::vector<T> su(B * N), sv(B * N), sz(B * N);
-  std::vector<int64_t> sidx(B * N), cell_start(B * (cells + 1)), counts(B * ccount), cell_of(B * N);
+  std::vector<int64_t> cell_start(B * (cells + 1)), counts(B * ccount), cell_of(B * N);
   // ---- the grids, one cloud at a time (parallel over clouds)
   parallel_chunks(B, 1, [&](int64_t b0, int64_t b1) {
     for (int64_t b = b0; b < b1; ++b) {
@@ -107,7 +108,6 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
         su[p] = uv[(b * N + n) * 2];
         sv[p] = uv[(b * N + n) * 2 + 1];
         sz[p] = depth[b * N + n];
-        sidx[p] = n;
       }
     }
   });
@@ -116,10 +116,8 @@ void densify_cpu_impl(const T* uv,              // [B, N, 2]
   parallel_chunks(B * P, 2048, [&](int64_t begin, int64_t end) {
     for (int64_t k = begin; k < end; ++k) {
       const int64_t b = k / P, p = k - b * P;
-      // clang-format off: its column layout of this braced list pads GW, GH and cs to the width of the pointers
-      const DensifyGrid<T> g{su.data(), sv.data(), sz.data(), sidx.data(), cell_start.data() + b * (cells + 1),
-                             counts.data() + b * ccount, GW, GH, cs};
-      // clang-format on
+      const DensifyGrid<T> g{
+          su.data(), sv.data(), sz.data(), cell_start.data() + b * (cells + 1), counts.data() + b * ccount, GW, GH, cs};
       densify_pixel<T, S>(g, p / W, p % W, power, dense + k, distance + k);
     }
   });

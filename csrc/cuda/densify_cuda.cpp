@@ -1,6 +1,7 @@
 // CUDA glue of pointfusion::densify: checks, device guard, stream, allocation, dtype dispatch, and the grid: the
-// points sorted into their cells with ATen (a stable sort of the cell keys, then the cells' starts by a binary
-// search and the count table by two cumulative sums: no host sync, so the op can be captured in a CUDA graph).
+// points sorted into their cells with ATen (a stable sort of the cell keys, so each cell keeps its points in index
+// order as on the CPU and a band is summed in the same order; then the cells' starts by a binary search and the
+// count table by two cumulative sums: no host sync, so the op can be captured in a CUDA graph).
 // The kernels are in densify_kernel.cu and see no torch headers (docs/build.md, rule 1). The lengths value check that
 // needs a sync runs in Python when validation is on.
 #include <ATen/ATen.h>
@@ -49,7 +50,6 @@ std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::
     const at::Tensor su = flat.select(1, 0).index_select(0, order).contiguous();
     const at::Tensor sv = flat.select(1, 1).index_select(0, order).contiguous();
     const at::Tensor sz = a.depth.view({B * N}).index_select(0, order).contiguous();
-    const at::Tensor sidx = order.remainder(N).contiguous();
     // cell c's points start at the first key >= c (c = B * cells: the end of the valid points)
     const at::Tensor cell_start =
         at::searchsorted(sorted_keys, at::arange(B * cells + 1, long_opts), /*out_int32=*/false, /*right=*/false)
@@ -58,12 +58,12 @@ std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::
         (cell_start.narrow(0, 1, B * cells) - cell_start.narrow(0, 0, B * cells)).view({B, GH, GW});
     const at::Tensor counts = at::constant_pad_nd(per_cell.cumsum(1).cumsum(2), {1, 0, 1, 0}, 0).contiguous();
     AT_DISPATCH_FLOATING_TYPES(a.compute_type, "pointfusion::densify_cuda", [&] {
-      check_launch(
-          cuda::densify_pixels_launch<scalar_t>(
-              su.data_ptr<scalar_t>(), sv.data_ptr<scalar_t>(), sz.data_ptr<scalar_t>(), sidx.data_ptr<int64_t>(),
-              cell_start.data_ptr<int64_t>(), counts.data_ptr<int64_t>(), B, height, width, cs, GW, GH, int(sectors),
-              scalar_t(power), a.dense.data_ptr<scalar_t>(), a.distance.data_ptr<scalar_t>(), stream),
-          op);
+      check_launch(cuda::densify_pixels_launch<scalar_t>(su.data_ptr<scalar_t>(), sv.data_ptr<scalar_t>(),
+                                                         sz.data_ptr<scalar_t>(), cell_start.data_ptr<int64_t>(),
+                                                         counts.data_ptr<int64_t>(), B, height, width, cs, GW, GH,
+                                                         int(sectors), scalar_t(power), a.dense.data_ptr<scalar_t>(),
+                                                         a.distance.data_ptr<scalar_t>(), stream),
+                   op);
     });
   }
   return a.result();

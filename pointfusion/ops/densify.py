@@ -39,11 +39,16 @@ def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths:
                sectors: int = 4, power: float = 2.0) -> Densified:
     """Dense depth of an H x W grid from sparse points given in pixel coordinates.
 
-    Per pixel centre q and per angular sector around q (``sectors`` = 1, 4 quadrants or 8 octants), the nearest
-    valid point is found (ties: the lower index); the pixel's depth is the inverse-distance weighted mean of
-    these (at most ``sectors``) depths, with weights ``(d2 + 1e-12)^(-power / 2)`` (d2 the squared distance in
-    pixels), so a point on a pixel centre reproduces its depth. Exact rules: :func:`pointfusion.reference.densify`,
-    which the opt-in reference fallback (``pointfusion.set_use_reference(True)``) runs instead.
+    Per pixel centre q and per angular sector around q (``sectors`` = 1, 4 quadrants or 8 octants) the nearest
+    valid point is found, and the sector's depth is its depth, blended continuously with the sector's points whose
+    squared distance d2 is within a band of the nearest's d1 (weights ``clamp(1 - (d2 - d1) / (d1 / 16 + 1 / 16),
+    0, 1)``; an exact tie gives the mean), so that the fill does not jump where two points swap places as the
+    nearest. The sectors are taken around q shifted by ``(2^-6, 2^-7)`` px (distances stay those to q), so that
+    points on the pixel grid never sit on a sector boundary. The pixel's depth is the inverse-distance weighted mean
+    of the (at most ``sectors``) sector depths, with weights ``(d1 + 1e-12)^(-power / 2)`` (d1 in squared pixels),
+    so a point on a pixel centre reproduces its depth (unless another point of its sector lies within 0.25 px).
+    Exact rules: :func:`pointfusion.reference.densify`, which the opt-in reference fallback
+    (``pointfusion.set_use_reference(True)``) runs instead.
 
     A point is valid when it lies inside ``lengths``, ``uv`` and ``depth`` are finite, ``depth > 0`` and ``uv``
     is inside the pixel area ``[-0.5, W - 0.5) x [-0.5, H - 0.5)``; other points are ignored (not an error).
@@ -54,8 +59,8 @@ def densify_uv(uv: Tensor, depth: Tensor, image_size: Sequence[int], *, lengths:
         depth: [B, N] depths, same dtype and device.
         image_size: (H, W) of the output grid, both > 0.
         lengths: optional int64 [B], valid points per cloud (default N).
-        sectors: 1 (plain nearest-point IDW of one point, i.e. nearest-neighbour fill), 4 or 8.
-        power: the inverse-distance exponent, finite and >= 0 (0: the mean of the sector nearests).
+        sectors: 1 (the nearest point, i.e. a nearest-neighbour fill, with near ties blended), 4 or 8.
+        power: the inverse-distance exponent, finite and >= 0 (0: the mean of the sector depths).
 
     Returns:
         :class:`Densified` ``(depth [B, 1, H, W], distance [B, 1, H, W])``, dtype of ``uv``. **Not

@@ -20,14 +20,13 @@ cudaError_t densify_keys_launch(const T* uv, const T* depth, const int64_t* leng
                                 int64_t W, int64_t cs, int64_t GW, int64_t GH, int64_t* keys, cudaStream_t stream);
 
 // The fill, one thread per pixel (densify_pixel of densify_common.h).
-//   su, sv, sz  [B * N] the points' u, v, depth sorted by key (only the valid ones are read)
-//   sidx        [B * N] int64: each sorted point's index within its cloud
+//   su, sv, sz  [B * N] the points' u, v, depth sorted by key, stably (only the valid ones are read)
 //   cell_start  [B * GW * GH + 1] int64: the sorted points of global cell c are [cell_start[c], cell_start[c + 1])
 //   counts      [B, GH + 1, GW + 1] int64: points of cloud b in the cells < x, < y
 //   sectors     1, 4 or 8
 //   dense, distance  [B, H, W]
 template <typename T>
-cudaError_t densify_pixels_launch(const T* su, const T* sv, const T* sz, const int64_t* sidx, const int64_t* cell_start,
+cudaError_t densify_pixels_launch(const T* su, const T* sv, const T* sz, const int64_t* cell_start,
                                   const int64_t* counts, int64_t B, int64_t H, int64_t W, int64_t cs, int64_t GW,
                                   int64_t GH, int sectors, T power, T* dense, T* distance, cudaStream_t stream);
 
