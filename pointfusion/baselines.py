@@ -271,7 +271,9 @@ def ipbasic_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, ma
 def densify_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, sectors: int = 4,
                  power: float = 2.0) -> Optional[ArrayLike]:
     """The dense fill op :func:`pointfusion.ops.densify_uv` (sector-nearest inverse-distance weighting) as a
-    baseline: per pixel the nearest sample in each of ``sectors`` angular sectors, weighted by distance^-power.
+    baseline: per pixel the nearest sample in each of ``sectors`` angular sectors (samples in a narrow band of
+    distances beyond it averaged in, so that the fill is continuous in their positions), weighted by
+    distance^-power.
 
     Args:
         sparse: depth map [H, W] (0 = empty), or points [N, 3] as (u, v, depth) when ``shape`` is given; float,

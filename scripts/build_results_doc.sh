@@ -4,13 +4,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
-table=$("$PY" scripts/quality_summary.py)
-export table
+# the README shows the shipped checkpoint (benchmarks/results/small_cpu_s5_*.json); docs/results.md's quality
+# section keeps the 2026-12-13 sweep it describes (quality_*.json)
+readme=$("$PY" scripts/quality_summary.py --prefix small_cpu_s5_ --counts 2,32,200,500,2000)
+results=$("$PY" scripts/quality_summary.py)
+export readme results
 "$PY" - <<'PYEOF'
 import os, re
 from pathlib import Path
-table = os.environ["table"]
-for path in (Path("README.md"), Path("docs/results.md")):
+for path, table in ((Path("README.md"), os.environ["readme"]), (Path("docs/results.md"), os.environ["results"])):
     s = path.read_text()
     s = re.sub(r"<!-- quality -->.*?<!-- /quality -->", lambda m: f"<!-- quality -->\n{table}\n<!-- /quality -->", s,
                flags=re.S)

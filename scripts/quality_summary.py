@@ -1,8 +1,9 @@
 """The README's quality summary: RMSE in metres of the model / of linear interpolation of the same points (and the
 model's difference in %) per evaluation set, from the ``pointfusion eval`` results copied to
-benchmarks/results/quality_<set>.json.
+benchmarks/results/<prefix><set>.json (default prefix ``quality_``, the 2026-12-13 sweep; the README's table is
+``--prefix small_cpu_s5_``, the shipped checkpoint's).
 
-    python scripts/quality_summary.py [--counts 2,32,200,500] [--model default] [--against linear]
+    python scripts/quality_summary.py [--prefix quality_] [--counts 2,32,200,500] [--model default] [--against linear]
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ ORDER = list(NAMES)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--prefix", default="quality_", help="file name prefix under benchmarks/results/")
     ap.add_argument("--counts", default="2,32,200,500")
     ap.add_argument("--model", default="pointfusion", help="the model's method name in the results")
     ap.add_argument("--against", default="linear", help="the baseline to compare with")
@@ -30,8 +32,9 @@ def main() -> None:
     counts = args.counts.split(",")
     print("| set | frames | pattern | " + " | ".join(f"{c} points" for c in counts) + " |")
     print("|---|---|---|" + "---|" * len(counts))
-    paths = sorted(RESULTS.glob("quality_*.json"),
-                   key=lambda p: ORDER.index(p.stem[8:]) if p.stem[8:] in ORDER else len(ORDER))
+    n = len(args.prefix)
+    paths = sorted(RESULTS.glob(f"{args.prefix}*.json"),
+                   key=lambda p: ORDER.index(p.stem[n:]) if p.stem[n:] in ORDER else len(ORDER))
     for path in paths:
         r = json.loads(path.read_text())
         scale = 1e-3 if r["units"] == "mm" else 1.0  # KITTI protocol reports mm: show metres everywhere
@@ -44,7 +47,7 @@ def main() -> None:
                     continue
                 diff = 100 * (model["rmse"] / lin["rmse"] - 1)
                 cells.append(f"{model['rmse'] * scale:.2f} / {lin['rmse'] * scale:.2f} ({diff:+.0f}%)")
-            name = NAMES.get(path.stem[8:], path.stem[8:])
+            name = NAMES.get(path.stem[n:], path.stem[n:])
             print(f"| {name} | {r['frames']} | {pattern} | " + " | ".join(cells) + " |")
 
 

@@ -202,4 +202,12 @@ def test_fill_baseline_is_the_densify_op():
     assert out[1, 2] == 3.0 and out[7, 11] == 6.0 and out[10, 4] == 9.0
     np.testing.assert_array_equal(densify_fill(np.array([[3.0, 4.0, 7.5]]), shape=(H, W)),
                                   np.full((H, W), 7.5, np.float32))
-    np.testing.assert_array_equal(densify_fill(pts, shape=(H, W), sectors=1), nearest_fill(pts, shape=(H, W)))
+    # one sector is the nearest sample, except where another lies within the tie band (docs/ops_densify.md), where
+    # the band's samples are averaged
+    one = densify_fill(pts, shape=(H, W), sectors=1)
+    near = nearest_fill(pts, shape=(H, W))
+    yy, xx = np.mgrid[0:H, 0:W]
+    d2 = np.sort((xx[..., None] - pts[:4, 0]) ** 2 + (yy[..., None] - pts[:4, 1]) ** 2, axis=-1)
+    clear = d2[..., 1] - d2[..., 0] > d2[..., 0] / 16 + 1 / 16 + 1e-9
+    assert clear.mean() > 0.9
+    np.testing.assert_array_equal(one[clear], near[clear])

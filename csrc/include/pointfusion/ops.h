@@ -158,8 +158,8 @@ at::Tensor gather_from_image_backward_cuda(const at::Tensor& grad_out, const at:
 
 // ---- densify ------------------------------------------------------------------------------------------------------
 // Dense fill of an H x W grid from sparse points in pixel coordinates: per pixel and per angular sector the nearest
-// valid point, then their inverse-distance weighted mean (rules in densify_common.h, spec
-// pointfusion.reference.densify).
+// valid point (points in a narrow distance band beyond it averaged in), then their inverse-distance weighted mean
+// (rules in densify_common.h, spec pointfusion.reference.densify).
 // Args:
 //   uv       [B, N, 2] float16/bfloat16/float32/float64: (u column, v row), pixel centres at integers
 //   depth    [B, N] same dtype and device
