@@ -338,7 +338,7 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor
     point / the points' mean spacing sqrt(H W / n); the confidence is ``1 / (1 + spread * far /``
     :data:`CONFIDENCE_SCALE` ``)``. A sample without points has ``far`` = 1 + the image diagonal / its side.
     Measured with scripts/model_checks.py on 8 TUM fr1/rpy frames (docs/results.md, session 5): the more
-    confident half of the pixels has on average 0.48x / 0.23x / 0.15x the RMSE of the other half at 32 / 200 / 500
+    confident half of the pixels has on average 0.46x / 0.22x / 0.12x the RMSE of the other half at 32 / 200 / 500
     uniform points (the model's own blending gate, returned before: 0.79-0.94x).
 
     Args:
