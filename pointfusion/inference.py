@@ -336,7 +336,7 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor
     ``spread`` is the standard deviation of log(depth) in the :data:`CONFIDENCE_WINDOW` window around the pixel
     (large on and beside an edge, whose side the model may have got wrong), ``far`` = 1 + distance to the nearest
     point / the points' mean spacing sqrt(H W / n); the confidence is ``1 / (1 + spread * far /``
-    :data:`CONFIDENCE_SCALE` ``)``. A sample without points has ``far`` = 1 + the image diagonal / its side.
+    :data:`CONFIDENCE_SCALE` ``)``. A sample without points has ``far`` = 1 + the image diagonal / sqrt(H W).
     Measured with scripts/model_checks.py on 8 TUM fr1/rpy frames (docs/results.md, session 5): the more
     confident half of the pixels has on average 0.46x / 0.22x / 0.12x the RMSE of the other half at 32 / 200 / 500
     uniform points (the model's own blending gate, returned before: 0.79-0.94x).
@@ -379,9 +379,9 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     the model runs there. For the fill model, the correction it made, log(depth) - log(fill) at the working
     resolution, is upsampled and applied to :func:`pointfusion.ops.densify` of the points at the input
     resolution (the model's sectors), faded out within :data:`CORRECTION_FADE` working pixels of each point, so
-    the fill's full-resolution detail around every point is kept; for other
-    models, and samples without a point, the depth itself is upsampled. Upsampling: :func:`upsample_depth` (joint
-    bilateral, guided by ``rgb``). Images no larger than the working side run as they are.
+    the fill's full-resolution detail around every point is kept; for other models, and samples without a point,
+    the depth itself is upsampled. Upsampling: :func:`upsample_depth` (joint bilateral, guided by ``rgb``). Images
+    no larger than the working side run as they are. The confidence is :func:`depth_confidence` of the result.
 
     Args:
         model: :class:`pointfusion.models.PointFusion` (or a module with its forward and outputs).
