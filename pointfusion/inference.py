@@ -361,6 +361,12 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor
     return (1 / (1 + spread.float() * far / CONFIDENCE_SCALE)).float()
 
 
+def _working_size(H: int, W: int, side: int) -> tuple:
+    """(h, w) of an H x W image brought to a longer side of ``side`` pixels."""
+    s = side / max(H, W)
+    return max(1, round(H * s)), max(1, round(W * s))
+
+
 def working_side(model: nn.Module, max_side: Union[int, str, None]) -> Optional[int]:
     """The longer side, in pixels, that :func:`run_model` runs ``model`` at for ``max_side``; None: full size."""
     _check_max_side(max_side, "pointfusion.run_model")
@@ -405,8 +411,7 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     if small:
         depth = model(rgb, points, K, **kw)["depth"].float()
     else:
-        s = side / max(H, W)
-        h, w = max(1, round(H * s)), max(1, round(W * s))
+        h, w = _working_size(H, W, side)
         rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
         K_lo = torch.stack([_area_intrinsics(k, w / W, h / H) for k in K])
         out = model(rgb_lo, points, K_lo, **kw)
@@ -415,19 +420,20 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
         rgb_lo, rgb = rgb_lo.float().cpu(), rgb.float().cpu()
         points, K = points.cpu(), K.cpu()
         lengths = None if lengths is None else lengths.cpu()
-    # the fill (and distance to the nearest point) at the input's size; also what the confidence needs
-    dense = ops.densify(points.detach().float(), K.float(), (H, W), sectors=sectors, lengths=lengths)
+    # the fill (and distance to the nearest point) at the input's size, as ops.densify computes it; the confidence
+    # needs it too, and the number of points in the image
+    proj = ops.project_points(points.detach().float(), K.float(), (H, W), lengths=lengths)
+    dense = ops.densify_uv(proj.uv, proj.depth, (H, W), sectors=sectors, lengths=lengths)
     if not small:
         depth = torch.empty(B, 1, H, W)
         for b in range(B):
             if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((dense.depth[b] > 0).all()):
                 corr = upsample_depth(torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0]), rgb_lo[b], rgb[b])
-                fade = (dense.distance[b, 0] * (side / max(H, W)) / CORRECTION_FADE).clamp(max=1)
+                fade = (dense.distance[b, 0] * (w / W) / CORRECTION_FADE).clamp(max=1)  # in working pixels
                 depth[b, 0] = dense.depth[b, 0] * torch.exp(fade * corr)
             else:  # the paper's network, or no point in this sample: the depth itself
                 depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb[b])
-    n = (ops.project_points(points.detach().float(), K.float(), (H, W), lengths=lengths).pix >= 0).sum(1)
-    result = {"depth": depth, "confidence": depth_confidence(depth, dense.distance, n)}
+    result = {"depth": depth, "confidence": depth_confidence(depth, dense.distance, (proj.pix >= 0).sum(1))}
     if is_fill:
         result["fill"] = dense.depth
     return result
@@ -490,7 +496,7 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     if not side or max(H, W) <= side:
         note(f"model at {W}x{H}, {int(usable.sum())} points")
     else:
-        w, h = max(1, round(W * side / max(H, W))), max(1, round(H * side / max(H, W)))
+        h, w = _working_size(H, W, side)
         note(f"model at {w}x{h} (input {W}x{H}, max side {side}), {int(usable.sum())} points")
     t0 = time.perf_counter()
     out = run_model(model, img[None].to(dev), pts[None].to(dev), K[None].to(dev), max_side=side)
