@@ -20,6 +20,7 @@ import json
 import torch
 
 import pointfusion
+from pointfusion.cli_args import _max_side_arg
 from pointfusion.evaluate import _points, open_frames
 from pointfusion.inference import run_model
 from pointfusion.training.data import mix_seed
@@ -75,7 +76,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--points", type=int, default=200)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--max-side", default="auto", type=lambda t: t if t == "auto" else int(t),
+    ap.add_argument("--max-side", default="auto", type=_max_side_arg,
                     help="the model's working resolution, as for pointfusion eval (default auto)")
     ap.add_argument("--out")
     a = ap.parse_args()
