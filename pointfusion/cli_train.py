@@ -20,6 +20,9 @@ def add_train_parser(sub) -> None:
     t.add_argument("--resume", nargs="?", const="", metavar="auto|PATH",
                    help="continue exactly from a checkpoint: bare = the latest in output_dir, auto = the same or a "
                         "new run when there is none, PATH = a checkpoint or run folder")
+    t.add_argument("--init-weights", dest="init_weights", metavar="PATH",
+                   help="start a new run from a checkpoint's weights (fine-tuning with this run's config: sizes, "
+                        "batch, schedule and data may differ; the model config must match)")
     t.add_argument("--output-dir", dest="output_dir", help="run folder (config key output_dir)")
     t.add_argument("--max-steps", dest="max_steps", type=int, help="stop after this many steps in all")
     t.add_argument("--max-minutes", dest="max_minutes", type=float, help="stop (with a checkpoint) after this long")
@@ -65,9 +68,10 @@ def _train(args) -> int:
     else:
         cfg = TrainConfig()
     cfg = apply_overrides(cfg, overrides)
-    with Trainer(cfg, resume=resume) as trainer:
+    with Trainer(cfg, resume=resume, init_weights=args.init_weights) as trainer:
         if trainer.info.is_main:
-            what = f"resuming {resume} at step {trainer.step}" if resume is not None else "new run"
+            what = (f"resuming {resume} at step {trainer.step}" if resume is not None else
+                    f"new run from the weights of {args.init_weights}" if args.init_weights else "new run")
             n = sum(p.numel() for p in trainer.model.parameters())
             print(f"pointfusion train: {what}; {n:,} parameters on {trainer.device} x {trainer.info.world_size}, "
                   f"global batch {trainer.global_batch}, {trainer.total_steps} steps in all; "

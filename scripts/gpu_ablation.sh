@@ -47,7 +47,7 @@ for n in "${NAMES[@]}"; do
     --set optim.horizon_samples="$HOR" --set checkpoint.training_state=true ${V[$n]} > $L/$n.train.log 2>&1 &
 done
 if [ -n "${WITH_SMALL:-}" ]; then  # the small model (make demo's) from scratch beside them, same minutes
-  train_small "$MIN" "$HOR"
+  train_small "$MIN" "${SMALL_HORIZON:-$HOR}"
 fi
 wait
 for n in "${NAMES[@]}" small; do echo "-- $n"; tail -2 $L/$n.train.log; tail -1 $L/$n/train_log.csv; done

@@ -303,6 +303,23 @@ def test_resume_is_exact(tmp_path, extra):
         assert [int(r["step"]) for r in csv.DictReader(f)] == list(range(1, steps + 1))
 
 
+def test_init_weights_starts_a_new_run_from_a_checkpoints_weights(tmp_path):
+    trained, _ = run(make_cfg(tmp_path / "a", "max_steps=2", "optim.lr=0.01"))
+    cfg = make_cfg(tmp_path / "b", "max_steps=0", "batch_size=2", "optim.lr=1e-3")  # another recipe and batch
+    torch.manual_seed(1)  # other initial weights: only the loaded ones may make them equal
+    with Trainer(cfg, model=StandInDepthModel(), train_data=StandInStream(), val_data=[],
+                 init_weights=tmp_path / "a") as tr:
+        assert tr.step == 0 and tr.samples_seen == 0 and not tr.optimizer.state  # a new run, a fresh Adam
+        assert_same_state(trained.model.state_dict(), tr.model.state_dict())
+    with pytest.raises(ValueError, match=r"--init-weights .*its model config \{\} differs from this run's "
+                                         r"\{'width': 0.5\}"):
+        Trainer(make_cfg(tmp_path / "c", "model.width=0.5"), model=StandInDepthModel(),
+                train_data=StandInStream(), val_data=[], init_weights=tmp_path / "a")
+    with pytest.raises(ValueError, match="--resume and --init-weights exclude each other"):
+        Trainer(cfg, model=StandInDepthModel(), train_data=StandInStream(), val_data=[], resume=tmp_path / "a",
+                init_weights=tmp_path / "a")
+
+
 def test_resume_refuses_a_different_recipe(tmp_path):
     run(make_cfg(tmp_path, "max_steps=1"))
     with pytest.raises(ValueError, match=r"optim.lr: checkpoint 0.00012, now 0.001"):

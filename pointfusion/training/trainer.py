@@ -68,6 +68,8 @@ class Trainer:
             ``rgb``, ``depth``, ``intrinsics``; points are drawn per ``config.data.val_points`` count with fixed
             seeds, so every validation sees the same inputs.
         resume: a checkpoint to continue from (directory, or a run folder: its latest checkpoint).
+        init_weights: a checkpoint whose weights start a new run (fine-tuning: step 0, a fresh optimizer, this
+            config's data, schedule and sizes); its model config must equal ``config.model``. Excludes ``resume``.
 
     Call :meth:`fit`, then :meth:`close` (or use it as a context manager). Rank 0 writes under
     ``config.output_dir``: ``config.json``, ``train_log.csv``, ``val_log.csv``, ``checkpoints/``,
@@ -75,8 +77,11 @@ class Trainer:
     """
 
     def __init__(self, config: TrainConfig, *, model: Optional[nn.Module] = None, train_data=None, val_data=None,
-                 resume=None):
+                 resume=None, init_weights=None):
         config.check()
+        if resume is not None and init_weights is not None:
+            raise ValueError("pointfusion train: --resume and --init-weights exclude each other (resume continues a "
+                             "run, init-weights starts a new one from a checkpoint's weights)")
         self.cfg = config
         self.info = DistInfo.from_env()
         self._own_group = False
@@ -121,6 +126,8 @@ class Trainer:
         self.resumed_from: Optional[Path] = None
         if resume is not None:
             self.load_checkpoint(resume)
+        if init_weights is not None:
+            self.load_weights(init_weights)
         self.ddp = self.model
         if self.info.distributed:
             self.ddp = nn.parallel.DistributedDataParallel(
@@ -311,6 +318,25 @@ class Trainer:
         return ckpt.write_checkpoint_dir(self.out / "checkpoints", f"step_{self.step:08d}", parts,
                                          keep_last=c.keep_last)
 
+    def _load_model_weights(self, d: Path) -> dict:
+        """Loads checkpoint ``d``'s weights (float32) into the model; returns their index."""
+        weights, index = ckpt.load_tensors(d, "model")
+        self.model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})
+        return index
+
+    def load_weights(self, path) -> None:
+        """Starts this run from a checkpoint's weights only (fine-tuning; see ``init_weights``).
+
+        Raises :class:`pointfusion.checkpoint.CheckpointError` on a corrupt checkpoint and ValueError when its model
+        config differs from this run's (the weights would not fit, or would mean another network).
+        """
+        d = ckpt.resolve_checkpoint(path)
+        saved = json.loads((d / "config.json").read_text()).get("model", {})
+        if saved != self.cfg.model.to_dict():
+            raise ValueError(f"pointfusion train --init-weights {d}: its model config {saved!r} differs from this "
+                             f"run's {self.cfg.model.to_dict()!r}; set the same model.* keys")
+        self._load_model_weights(d)
+
     def load_checkpoint(self, path) -> None:
         """Restores weights, optimizer, scheduler, RNG states and the stream position from a checkpoint.
 
@@ -343,9 +369,7 @@ class Trainer:
             ckpt.set_rng_state(ts["rng"])
             progress = ts["progress"]
         else:
-            weights, index = ckpt.load_tensors(d, "model")
-            self.model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})
-            progress = index["metadata"]["progress"]
+            progress = self._load_model_weights(d)["metadata"]["progress"]
             warnings.warn(f"checkpoint {d} has no training state: resuming from its weights and data position "
                           "with a fresh optimizer (not an exact continuation)", RuntimeWarning, stacklevel=2)
         self.step, self.samples_seen = int(progress["step"]), int(progress["samples_seen"])
