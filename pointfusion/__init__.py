@@ -10,14 +10,16 @@ from __future__ import annotations
 import importlib
 
 __version__ = "0.1.0"
-__all__ = ["ops", "nn", "reference", "info", "set_validation", "validation", "validation_enabled",
+__all__ = ["ops", "nn", "reference", "info", "set_value_checks", "value_checks", "value_checks_enabled",
            "set_use_reference", "predict", "load_model", "Prediction"]
 
 _SUBMODULES = ("ops", "nn", "reference", "models", "losses", "metrics", "baselines", "data", "training",
                "evaluate", "inference", "checkpoint", "cli")
 _NAMES = {"predict": "inference", "load_model": "inference", "Prediction": "inference", "info": "_info",
-          "set_use_reference": "_config", "set_validation": "_config", "validation": "_config",
-          "validation_enabled": "_config"}
+          "set_use_reference": "_config", "set_value_checks": "_config", "value_checks": "_config",
+          "value_checks_enabled": "_config"}
+# the value-check switch's old names (pointfusion._config.DEPRECATED_NAMES): they work, and warn once
+_DEPRECATED = ("set_validation", "validation", "validation_enabled")
 
 
 def _load_extension():
@@ -36,6 +38,8 @@ def __getattr__(name: str):
         return importlib.import_module(f".{name}", __name__)
     if name in _NAMES:
         return getattr(importlib.import_module(f".{_NAMES[name]}", __name__), name)
+    if name in _DEPRECATED:
+        return importlib.import_module("._config", __name__).deprecated_alias(name)
     raise AttributeError(f"module 'pointfusion' has no attribute {name!r}")
 
 
