@@ -1,6 +1,7 @@
 """Shared helpers of the FKAConv tests (tests/test_fkaconv*.py, tests/test_reference_fkaconv.py): a LightConvPoint
-layer with every parameter off its init value, inputs of the raw fkaconv ops, the arguments of ops.fkaconv, and
-the float64 tolerances. The input clouds themselves are tests/samples.py's sample_inputs_fkaconv."""
+layer with every parameter off its init value, inputs of the raw fkaconv ops, the arguments of ops.fkaconv, the
+float64 tolerances, ops.fkaconv with its weights as positional arguments (for the op tester, tests/op_tester.py),
+and the oracle of the raw ops. The input clouds themselves are tests/samples.py's sample_inputs_fkaconv."""
 from __future__ import annotations
 
 import torch
@@ -61,3 +62,62 @@ def fkaconv_args():
     _, x, pos, support, idx, _, _ = sample_inputs_fkaconv(dtype=torch.float32)[0]
     weights = reference.lcp_weights(make_lcp(4, 5, dtype=torch.float32))
     return dict(x=x, pos=pos, support=support, idx=idx, weights=weights)
+
+
+# ---- ops.fkaconv for the op tester: every weight a positional argument -------------------------------------------
+W_KEYS = ("fc1", "fc2", "fc3", "bn1_weight", "bn1_bias", "bn2_weight", "bn2_bias", "alpha", "beta", "norm_radius",
+          "cv_weight", "cv_bias")
+# positions of the differentiable arguments of with_flat_weights(fn): x, pos, support and every weight but the radius
+FLAT_GRAD_ARGS = (0, 1, 2) + tuple(4 + i for i, k in enumerate(W_KEYS) if k != "norm_radius")
+
+
+def flat_weights(weights, device="cpu") -> tuple:
+    """The weights dict as a tuple in W_KEYS order, detached (cv_bias may be None)."""
+    return tuple(None if weights[k] is None else weights[k].detach().to(device) for k in W_KEYS)
+
+
+def with_flat_weights(fn):
+    """``fn(x, pos, support, idx, weights, **kw)`` as ``f(x, pos, support, idx, *flat_weights(weights), **kw)``: the
+    op tester differentiates and moves positional tensors, so each weight is one."""
+    def call(x, pos, support, idx, *weights, **kwargs):
+        return fn(x, pos, support, idx, dict(zip(W_KEYS, weights)), **kwargs)
+    return call
+
+
+# ---- the oracle of the raw ops -----------------------------------------------------------------------------------
+# Written from the definition in csrc/include/pointfusion/fkaconv_common.h, per entry of a row [B, M, K]: an entry is
+# valid when idx >= 0 and takes part with u = 0, w = 0 otherwise; max-pools over K route their gradient to the lowest
+# argmax (torch.max), as the kernels do. Gradients by autograd.
+def _norm(z, norm):
+    """(z - mean) * scale + shift with norm [B, 3, S] = (mean, scale, shift) per sample; z [B, M, K, S]."""
+    return (z - norm[:, None, None, 0]) * norm[:, None, None, 1] + norm[:, None, None, 2]
+
+
+def _pool_layer(h, w, fc):
+    """fc [h; max_k (h w)], the second half the same for every entry of a row."""
+    S = h.shape[-1]
+    return h @ fc[:, :S].t() + torch.max(h * w[..., None], dim=2, keepdim=True)[0] @ fc[:, S:].t()
+
+
+def _layers_1_2(u, w, idx, fc1, norm1, fc2):
+    ok = idx >= 0
+    w = torch.where(ok, w, 0.0)
+    h1 = torch.relu(_norm(torch.where(ok[..., None], u, 0.0) @ fc1.t(), norm1))
+    return ok, w, _pool_layer(h1, w, fc2)
+
+
+def fkaconv_stats_reference(u, w, idx, fc1, norm1, fc2):
+    """(mean, m2) [B, M, S] of z2 over each row's valid entries (0 for a row without any)."""
+    ok, _, z2 = _layers_1_2(u, w, idx, fc1, norm1, fc2)
+    okf = ok[..., None].to(z2.dtype)
+    mean = (z2 * okf).sum(2) / okf.sum(2).clamp_min(1)
+    return mean, ((z2 - mean[:, :, None]).square() * okf).sum(2)
+
+
+def fkaconv_aggregate_reference(x, u, w, idx, fc1, norm1, fc2, norm2, fc3):
+    """F [B, M, S, Cin] = sum over the valid entries k of A[k, s] x[idx_k, c], A = relu(fc3 [h2; max h2 w]) w."""
+    ok, w, z2 = _layers_1_2(u, w, idx, fc1, norm1, fc2)
+    a = torch.relu(_pool_layer(torch.relu(_norm(z2, norm2)), w, fc3)) * w[..., None]
+    B, M, K = idx.shape
+    xg = torch.gather(x, 1, idx.clamp_min(0).reshape(B, M * K, 1).expand(B, M * K, x.shape[2])).reshape(B, M, K, -1)
+    return torch.einsum("bmks,bmkc->bmsc", a, torch.where(ok[..., None], xg, 0.0))

@@ -14,9 +14,11 @@ and pytest collects these checks from it (each skips where the spec gives it not
 - ``test_grad_matches_reference[device]``: gradients against the reference's, float64; or, for an op without
   gradient, that no output requires grad.
 - ``test_gradcheck``: ``torch.autograd.gradcheck`` (and gradgradcheck when asked) in float64 on the CPU.
-- ``test_opcheck[device]``: ``torch.library.opcheck`` of the raw op on each opcheck sample.
+- ``test_opcheck[device]``: ``torch.library.opcheck`` of the raw op on each opcheck sample, and of the op's
+  private ops (``_<name>_backward``) on theirs (``private_opcheck_samples``).
 - ``test_compile_fullgraph[device]``: ``torch.compile(fullgraph=True)``, static and dynamic shapes, equal to eager.
-- ``test_cpu_cuda_parity[dtype]``: the same samples on CPU and CUDA (skips without CUDA).
+- ``test_cpu_cuda_parity[dtype]``: the same samples on CPU and CUDA (skips without CUDA), and their gradients
+  when the spec gives ``parity_grad_tol``.
 - ``test_errors[case]`` and ``test_fake_kernel_errors[case]``: every error message of the raw op, of the public
   wrapper, and of the fake kernel (its twin under FakeTensorMode; cases that read values, or that only one
   backend's kernels check, are left to the kernels).
@@ -120,6 +122,10 @@ class OpSpec:
         parity_samples: ``parity_samples(dtype)`` -> CPU samples for the CPU/CUDA parity test (None: the op's
             file has its own parity tests).
         parity_compare: ``parity_compare(cuda_out, cpu_out, sample)`` (default ``compare``).
+        parity_grad_tol: ``parity_grad_tol(dtype)`` -> ``assert_close`` tolerances; when given, the parity test also
+            compares the gradients (of ``grad_of`` w.r.t. ``grad_args``, one random cotangent) of the two backends.
+        private_opcheck_samples: ``private_opcheck_samples(device)`` -> ``(op name, args)`` pairs: ``opcheck`` of the
+            op's private ops (``_<name>_backward``, which have no spec of their own) in ``test_opcheck``.
         errors: the error cases of the raw op.
         error_call: ``error_call(*raw_args)`` calls the public wrapper with the raw op's arguments, so each error
             case is also checked through it (None: raw op only). For a composite, the entry itself.
@@ -148,6 +154,8 @@ class OpSpec:
     compile: Optional[Callable[[str], tuple]] = None
     parity_samples: Optional[Callable[[torch.dtype], Iterable[Sample]]] = None
     parity_compare: Optional[Callable[[Any, Any, Sample], None]] = None
+    parity_grad_tol: Optional[Callable[[torch.dtype], dict]] = None
+    private_opcheck_samples: Optional[Callable[[str], Iterable[tuple[str, tuple]]]] = None
     errors: Sequence[ErrorCase] = ()
     error_call: Optional[Callable] = None
     kernels: Sequence[str] = ("CPU", "Meta")
@@ -308,10 +316,16 @@ class OpTester(OpErrorTester):
     # ---- torch.library.opcheck, torch.compile ---------------------------------------------------------------------
     def test_opcheck(self, device):
         spec = self.spec
-        if spec.opcheck_samples is None:
+        if spec.opcheck_samples is None and spec.private_opcheck_samples is None:
             pytest.skip("no opcheck samples")
-        for args in spec.opcheck_samples(device):
+        for args in spec.opcheck_samples(device) if spec.opcheck_samples is not None else ():
             torch.library.opcheck(spec.op, args)
+        n = 0
+        for name, args in spec.private_opcheck_samples(device) if spec.private_opcheck_samples is not None else ():
+            assert name in spec.also_registered, f"{name} must be in also_registered of {spec.name}"
+            torch.library.opcheck(getattr(torch.ops.pointfusion, name).default, args)
+            n += 1
+        assert spec.private_opcheck_samples is None or n > 0, "no private opcheck samples"
 
     def test_compile_fullgraph(self, device):
         spec = self.spec
@@ -338,3 +352,29 @@ class OpTester(OpErrorTester):
             cpu = spec.call(*s.args, **s.kwargs)
             g = s.to("cuda")
             compare(spec.call(*g.args, **g.kwargs), cpu, s)
+            if spec.parity_grad_tol is not None:
+                self._grad_parity(s, g, spec.parity_grad_tol(dtype))
+
+    def _vjp(self, s: Sample, cotangents=None) -> tuple[list, list]:
+        """Gradients of ``grad_of(call(s))`` w.r.t. ``grad_args`` for the given cotangents (default: seeded
+        random, made on the CPU); returns (gradients, cotangents on the CPU)."""
+        spec = self.spec
+        args, leaves = self._with_grad(s, spec.grad_args)
+        outs = self._grad_of(spec.call(*args, **s.kwargs))
+        if cotangents is None:
+            gens = [torch.Generator().manual_seed(k) for k in range(len(outs))]
+            cotangents = [torch.randn(o.shape, generator=g, dtype=o.dtype) for o, g in zip(outs, gens)]
+        grads = torch.autograd.grad(outs, leaves, [c.to(o.device) for c, o in zip(cotangents, outs)],
+                                    allow_unused=True)
+        return list(grads), cotangents
+
+    def _grad_parity(self, cpu_sample: Sample, other: Sample, tol: dict) -> None:
+        """The gradients on ``other``'s device equal the CPU's (within ``tol``; None or 0 both where unused)."""
+        assert self.spec.grad_args, f"{self.spec.name}: parity_grad_tol needs grad_args"
+        want, cot = self._vjp(cpu_sample)
+        got, _ = self._vjp(other, cot)
+        for i, (g, w) in enumerate(zip(got, want)):
+            if w is None:
+                assert g is None or not g.any(), i
+            else:
+                torch.testing.assert_close(g.cpu(), w, **tol, msg=lambda m, i=i: f"gradient {i}: {m}")

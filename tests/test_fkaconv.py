@@ -1,8 +1,11 @@
-"""pointfusion.nn.FKAConv and pointfusion.ops.fkaconv, values and gradients: LightConvPoint compatibility (the
-LCPFKAConv oracle), the masked variable-length contract (pointfusion.reference.fkaconv), edge cases,
-determinism, autocast, the reference fallback, and the host overhead (read-backs, the autograd layer).
-The ops' gradcheck/opcheck: test_fkaconv_ops.py; compile: test_fkaconv_compile.py; errors and registration:
-test_fkaconv_errors.py; CUDA parity: test_fkaconv_cuda.py."""
+"""pointfusion.ops.fkaconv and pointfusion.nn.FKAConv. First the shared op tester (tests/op_tester.py) on ops.fkaconv,
+a composite entry (Python over the raw ops, with no dispatcher op of its own): values and every gradient against
+the masked variable-length reference (pointfusion.reference.fkaconv), gradcheck, torch.compile, CPU/CUDA parity of
+values and gradients, the registered kernels of the ops it runs, every error message (eagerly and on fake
+tensors). Then LightConvPoint compatibility (the LCPFKAConv oracle), invalid values, edge cases, determinism,
+autocast, the reference fallback and the host overhead (read-backs, the autograd layer). The raw ops on the tester:
+test_fkaconv_ops.py; compile of a block and through Inductor: test_fkaconv_compile.py; nn.FKAConv's argument errors,
+the CUDA checks and the value-check switch: test_fkaconv_errors.py; CUDA determinism: test_fkaconv_cuda.py."""
 from __future__ import annotations
 
 import importlib
@@ -16,8 +19,156 @@ from pointfusion import reference
 from pointfusion.nn import FKAConv
 from pointfusion.ops import fkaconv
 
-from fkaconv_cases import AGG_ARGS, DT, STATS_ARGS, TOL, fkaconv_args, leaves, make_lcp, op_inputs, trainable
+from fkaconv_cases import (AGG_ARGS, DT, FLAT_GRAD_ARGS, STATS_ARGS, TOL, fkaconv_args, flat_weights, leaves, make_lcp,
+                           op_inputs, trainable, with_flat_weights)
+from op_tester import ErrorCase, OpSpec, OpTester, Sample
 from samples import sample_inputs_fkaconv
+
+TOL32 = dict(rtol=1e-5, atol=1e-5)  # the kernels against the reference, float32 (measured: <= 1.1e-6)
+PARITY_TOL32 = dict(rtol=2e-4, atol=2e-5)  # CPU against CUDA, float32 (outputs and gradients)
+
+
+# ---- the shared op tester (tests/op_tester.py): ops.fkaconv against pointfusion.reference.fkaconv ---------------
+def _clean(*tensors):
+    """NaN -> 0.5 and inf -> 2: the gradient samples (gradients only at finite values)."""
+    return tuple(torch.nan_to_num(t, nan=0.5, posinf=2.0) for t in tensors)
+
+
+def _weights(cin=4, cout=5, bias=True, dtype=DT, device="cpu"):
+    return flat_weights(reference.lcp_weights(make_lcp(cin, cout, bias, dtype=dtype)), device)
+
+
+def _samples(device, dtype, training=False):
+    """Every sample_inputs_fkaconv case with and without bias, as given (non-finite points included) and, where
+    it has non-finite values, cleaned."""
+    for bias in (True, False):
+        w = _weights(bias=bias, dtype=dtype, device=device)
+        for _, x, pos, support, idx, lengths, slen in sample_inputs_fkaconv(device, dtype):
+            kw = dict(lengths=lengths, support_lengths=slen, training=training)
+            yield Sample((x, pos, support, idx) + w, kw)
+            if not all(torch.isfinite(t).all() for t in (x, pos, support)):
+                yield Sample((*_clean(x, pos, support), idx) + w, kw)
+
+
+def _compare(out, ref, sample):
+    (y, radius), (y_ref, radius_ref) = out, ref
+    f64 = y_ref.dtype == torch.float64
+    assert y.shape == y_ref.shape and y.dtype == y_ref.dtype, (y.shape, y_ref.shape, y.dtype, y_ref.dtype)
+    assert_close(y.cpu(), y_ref, **(TOL if f64 else TOL32))
+    assert radius.shape == (1,) and not radius.requires_grad
+    assert_close(radius.cpu(), radius_ref, rtol=1e-12 if f64 else 1e-6, atol=0)
+
+
+def _grad_samples(device):
+    """Cleaned cases, float64, with bias, in eval and training."""
+    w = _weights(device=device)
+    return [Sample((*_clean(x, pos, support), idx) + w, dict(lengths=lengths, support_lengths=slen, training=tr))
+            for tr in (False, True) for _, x, pos, support, idx, lengths, slen in sample_inputs_fkaconv(device)]
+
+
+def _gradcheck_samples(device):
+    # alpha = 0 (distance weights independent of the detached distances) and eval: the layer is a smooth
+    # function of x, pos, support and the weights, so finite differences are exact up to O(eps^2)
+    _, x, pos, support, idx, lengths, _ = sample_inputs_fkaconv(device, Cin=2)[2]
+    lcp = make_lcp(2, 3, bias=True)
+    with torch.no_grad():
+        lcp.alpha.zero_()
+    return [Sample((x, *_clean(pos, support), idx) + flat_weights(reference.lcp_weights(lcp), device),
+                   dict(lengths=lengths))]
+
+
+def _compile_case(device):
+    weights = {k: None if v is None else v.detach().to(device)
+               for k, v in reference.lcp_weights(make_lcp(4, 5, bias=True, dtype=torch.float32)).items()}
+
+    def fn(x, pos, support, idx, lengths):
+        return fkaconv(x, pos, support, idx, weights, lengths=lengths, training=True)
+
+    cases = sample_inputs_fkaconv(device, torch.float32)
+    return fn, [cases[1][1:6], cases[2][1:6]]  # ragged, then missing entries and non-finite points (other shapes)
+
+
+def _parity_samples(dtype):
+    w = _weights(dtype=dtype)
+    return [Sample((*_clean(x, pos, support), idx) + w, dict(lengths=lengths, support_lengths=slen, training=tr))
+            for tr in (False, True) for _, x, pos, support, idx, lengths, slen in sample_inputs_fkaconv(dtype=dtype)]
+
+
+def _parity_tol(dtype):
+    return TOL if dtype == torch.float64 else PARITY_TOL32
+
+
+def _parity_compare(gpu, cpu, sample):
+    for i, (a, b) in enumerate(zip(gpu, cpu)):
+        assert_close(a.cpu(), b, **_parity_tol(b.dtype), msg=lambda m, i=i: f"output {i}: {m}")
+
+
+FKACONV_ARGS = ("x", "pos", "support", "idx", "weights", "lengths", "support_lengths")
+
+
+def _with(**kw):
+    """The arguments of ops.fkaconv (FKACONV_ARGS) with some replaced: a value, or a function of the arguments."""
+    def make():
+        a = dict(fkaconv_args(), lengths=None, support_lengths=None)
+        for k, v in kw.items():
+            a[k] = v(a) if callable(v) else v
+        return tuple(a[k] for k in FKACONV_ARGS)
+    return make
+
+
+def _weights_with(key, value):
+    return _with(weights=lambda a: {**a["weights"], key: value})
+
+
+FKACONV_ERRORS = [
+    ErrorCase(_with(x=lambda a: a["x"][0]), RuntimeError, r"x must be \[B, Cin, N\], got \[4, 40\]"),
+    ErrorCase(_with(pos=lambda a: a["pos"][:, :2]), RuntimeError,
+              r"pos must be \[B, 3, N\] = \[2, 3, 40\], got \[2, 2, 40\]"),
+    ErrorCase(_with(support=lambda a: a["support"][:1]), RuntimeError, r"support must be \[B, 3, M\] with B = 2"),
+    ErrorCase(_with(idx=lambda a: a["idx"][:, :3]), RuntimeError,
+              r"idx must be \[B, M, K\] = \[2, 12, K\], got \[2, 3, 8\]"),
+    ErrorCase(_with(idx=lambda a: a["idx"].int()), RuntimeError, "idx must be int64, got torch.int32"),
+    ErrorCase(_with(pos=lambda a: a["pos"].half(), support=lambda a: a["support"].half()), RuntimeError,
+              "pos must be float32 or float64, got torch.float16"),
+    ErrorCase(_with(support=lambda a: a["support"].double()), RuntimeError, "support must have the dtype of pos"),
+    ErrorCase(_with(x=lambda a: a["x"].long()), RuntimeError, "x must be a floating-point tensor, got torch.int64"),
+    ErrorCase(_with(lengths=torch.tensor([40, 3], dtype=torch.int32)), RuntimeError, "lengths must be int64"),
+    ErrorCase(_with(support_lengths=torch.tensor([3])), RuntimeError,
+              r"support_lengths must be \[B\] = \[2\], got \[1\]"),
+    ErrorCase(_with(idx=lambda a: a["idx"].clone().index_fill_(2, torch.tensor([0]), 40)), ValueError,
+              r"idx must lie in \[-1, N\) = \[-1, 40\), got values in \[0, 40\]", reads_values=True),
+    ErrorCase(_with(idx=lambda a: a["idx"].clone().index_fill_(2, torch.tensor([0]), -2)), ValueError,
+              r"idx must lie in \[-1, N\) = \[-1, 40\), got values in \[-2, 39\]", reads_values=True),
+    ErrorCase(_with(lengths=torch.tensor([41, 3])), ValueError,
+              r"lengths must lie in \[0, N\] = \[0, 40\], got values in \[3, 41\]", reads_values=True),
+    ErrorCase(_with(support_lengths=torch.tensor([-1, 3])), ValueError,
+              r"support_lengths must lie in \[0, M\] = \[0, 12\]", reads_values=True),
+    ErrorCase(_with(weights=lambda a: {k: v for k, v in a["weights"].items() if k != "alpha"}), RuntimeError,
+              r"weights lacks \['alpha'\]"),
+    ErrorCase(_weights_with("fc1", torch.zeros(16, 2)), RuntimeError, r"weights\['fc1'\] must be \[S, 3\]"),
+    ErrorCase(_weights_with("fc2", torch.zeros(16, 16)), RuntimeError,
+              r"weights\['fc2'\] must be \[S, 2S\] = \[16, 32\]"),
+    ErrorCase(_weights_with("alpha", torch.ones(2)), RuntimeError,
+              r"weights\['alpha'\] must have one element, got \[2\]"),
+    ErrorCase(_weights_with("cv_weight", torch.zeros(5, 3, 16)), RuntimeError,
+              r"weights\['cv_weight'\] must be \[Cout, Cin, S\] = \[Cout, 4, 16\]"),
+    ErrorCase(_weights_with("bn1_bias", torch.zeros(15)), RuntimeError,
+              r"weights\['bn1_bias'\] must be \[S\] = \[16\]"),
+    ErrorCase(_weights_with("cv_bias", torch.zeros(4)), RuntimeError,
+              r"weights\['cv_bias'\] must be \[Cout\] = \[5\]"),
+]
+
+
+class TestFKAConvOp(OpTester):
+    spec = OpSpec(
+        name="fkaconv", composite=True, call=with_flat_weights(fkaconv), reference=with_flat_weights(reference.fkaconv),
+        samples=_samples, variants=[dict(training=False), dict(training=True)], compare=_compare,
+        grad_args=FLAT_GRAD_ARGS, grad_samples=_grad_samples, grad_tol=TOL, gradcheck_samples=_gradcheck_samples,
+        compile=_compile_case, parity_samples=_parity_samples, parity_compare=_parity_compare,
+        parity_grad_tol=_parity_tol, errors=FKACONV_ERRORS, kernels=("CPU", "Meta", "Autograd"),
+        also_registered=("fkaconv_stats", "fkaconv_aggregate"),
+        error_call=lambda x, pos, support, idx, w, L, SL: fkaconv(x, pos, support, idx, w, lengths=L,
+                                                                  support_lengths=SL))
 
 
 # ---- LightConvPoint compatibility -----------------------------------------------------------------------------
@@ -95,33 +246,17 @@ def test_module_default_support_and_neighbourhoods():
     assert (out[1, :, 12:] == 0).all()
 
 
-# ---- the masked variable-length contract: against pointfusion.reference.fkaconv --------------------------------
+# ---- invalid values, edge cases, determinism, autocast, the fallback (values against the reference: the tester) ---
 @pytest.mark.parametrize("case", [c[0] for c in sample_inputs_fkaconv()])
 @pytest.mark.parametrize("training", [False, True])
-def test_fkaconv_matches_reference(case, training):
-    name, x, pos, support, idx, lengths, slen = next(c for c in sample_inputs_fkaconv() if c[0] == case)
-    lcp = make_lcp(4, 5, bias=True)
-    weights = reference.lcp_weights(lcp)
+def test_fkaconv_invalid_values_never_reach_an_output(case, training):
+    # non-finite values of invalid points give a finite output, the same as with those values replaced (where the
+    # replacement changed an invalid point only); the radius is detached
+    _, x, pos, support, idx, lengths, slen = next(c for c in sample_inputs_fkaconv() if c[0] == case)
+    weights = reference.lcp_weights(make_lcp(4, 5, bias=True))
     kw = dict(lengths=lengths, support_lengths=slen, training=training)
-    g = torch.randn(x.shape[0], 5, support.shape[2], dtype=DT)
-    clean = [torch.nan_to_num(t, nan=0.5, posinf=2.0) for t in (x, pos, support)]  # grads only at finite values
-
-    a = leaves(*clean)
-    out_ref, radius_ref = reference.fkaconv(*a, idx, weights, **kw)
-    grads_ref = torch.autograd.grad((out_ref * g).sum(), a + trainable(lcp), allow_unused=True)
-    b = leaves(*clean)
-    out, radius = fkaconv(*b, idx, weights, **kw)
-    grads = torch.autograd.grad((out * g).sum(), b + trainable(lcp), allow_unused=True)
-
-    assert_close(out, out_ref, **TOL)
-    assert_close(radius, radius_ref, rtol=1e-12, atol=0)
-    assert radius.shape == (1,) and not radius.requires_grad
-    for i, (got, want) in enumerate(zip(grads, grads_ref)):
-        if want is None:
-            assert got is None or not got.any(), i
-        else:
-            assert_close(got, want, **TOL, msg=f"grad {i}")
-    # the non-finite originals give the same result: invalid values never reach an output
+    out, radius = fkaconv(*leaves(*_clean(x, pos, support)), idx, weights, **kw)
+    assert radius.shape == (1,) and not radius.requires_grad and out.requires_grad
     out_raw, _ = fkaconv(x, pos, support, idx, weights, **kw)
     assert torch.isfinite(out_raw).all()
     if case != "missing":  # there nan_to_num changed an invalid point only, so both agree
@@ -217,7 +352,7 @@ def test_fkaconv_reference_fallback_switch():
     assert_close(out, fkaconv(x, pos, support, idx, weights)[0], **TOL)
 
 
-# ---- host overhead: no read-back without validation, one with it, no Python autograd layer without grad ----------
+# ---- host overhead: no read-back with the value checks off, one with them on, no autograd layer without grad ----
 _READBACKS = ("item", "tolist", "__bool__", "__int__", "__float__", "__index__", "cpu", "numpy")
 
 
@@ -239,7 +374,7 @@ def _count_readbacks(monkeypatch, fail: bool):
 
 @pytest.mark.parametrize("training", [False, True])
 def test_fkaconv_no_host_sync_without_validation(monkeypatch, training):
-    """With validation off, the accelerator path (run here on the CPU: its checks are made to behave like
+    """With the value checks off, the accelerator path (run here on the CPU: its checks are made to behave like
     CUDA's) reads nothing back, forward or backward: no .item(), no bool(t), no Python branch on tensor values.
     Out-of-range indices then count as missing neighbours, as on CUDA."""
     mod = importlib.import_module("pointfusion.ops.fkaconv")  # the module (pointfusion.ops.fkaconv is the function)
@@ -254,7 +389,7 @@ def test_fkaconv_no_host_sync_without_validation(monkeypatch, training):
     conv.norm_radius.fill_(1.0)
     monkeypatch.setattr(mod, "_ALWAYS_CHECKED", ())
     _count_readbacks(monkeypatch, fail=True)
-    with pointfusion.validation(False):
+    with pointfusion.value_checks(False):
         xx, pp, ss = leaves(x, pos, support)
         out = conv(xx, pp, ss, bad, lengths=lengths)
         radius = conv.norm_radius.clone()
@@ -266,8 +401,8 @@ def test_fkaconv_no_host_sync_without_validation(monkeypatch, training):
 
 
 def test_fkaconv_validation_reads_back_once(monkeypatch):
-    """With validation on, the accelerator path's value checks (lengths, support_lengths, idx) share one read-back,
-    and still raise for the first bad argument."""
+    """With the value checks on, the accelerator path's value checks (lengths, support_lengths, idx) share one
+    read-back, and still raise for the first bad argument."""
     mod = importlib.import_module("pointfusion.ops.fkaconv")  # the module (pointfusion.ops.fkaconv is the function)
 
     a = fkaconv_args()
@@ -303,3 +438,4 @@ def test_call_op_without_grad_skips_the_python_autograd_layer(monkeypatch):
     mean.sum().backward()
     assert u.grad is not None and torch.isfinite(u.grad).all()
     assert lib_autograd is not None
+

@@ -1,5 +1,6 @@
 """torch.compile of FKAConv: a FKAConv + BatchNorm block with fullgraph=True (aot_eager, static and dynamic shapes,
-forward, backward and the running-radius buffer update) and the ops through Inductor."""
+forward, backward and the running-radius buffer update) and the ops through Inductor. ops.fkaconv itself compiles
+on the shared op tester (tests/test_fkaconv.py, TestFKAConvOp.test_compile_fullgraph: equal to eager exactly)."""
 from __future__ import annotations
 
 import copy

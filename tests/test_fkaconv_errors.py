@@ -1,138 +1,24 @@
-"""Errors and registration of FKAConv on the shared op tester (tests/op_tester.py): the compiled kernels of every
-fkaconv op, every error message of ops.fkaconv (a composite entry: Python over the two ops, checked eagerly and on
-fake tensors), of the raw ops fkaconv_stats and fkaconv_aggregate and their fake kernels, and the CPU kernels' size
-limit; then nn.FKAConv's arguments and the CUDA device and validation checks."""
+"""FKAConv's errors beyond the op tester (every error message of ops.fkaconv and of the raw ops, with their fake-kernel
+twins, is checked by the tester: tests/test_fkaconv.py, tests/test_fkaconv_ops.py): nn.FKAConv's arguments, the
+CUDA device checks and unchecked values, and the value-check switch (pointfusion.set_value_checks / value_checks /
+value_checks_enabled) with its deprecated names (set_validation / validation / validation_enabled,
+POINTFUSION_VALIDATE), which warn once and still work."""
 from __future__ import annotations
+
+import importlib
+import warnings
 
 import pytest
 import torch
 from torch.testing import assert_close
 
 import pointfusion
+from pointfusion import _config
 from pointfusion.nn import FKAConv
 from pointfusion.ops import fkaconv
 
 from conftest import CUDA_SKIP
 from fkaconv_cases import AGG_ARGS, STATS_ARGS, fkaconv_args, op_inputs
-from op_tester import ErrorCase, OpErrorTester, OpSpec
-
-FKACONV_ARGS = ("x", "pos", "support", "idx", "weights", "lengths", "support_lengths")
-
-
-# ---- ops.fkaconv ------------------------------------------------------------------------------------------------
-def _with(**kw):
-    """The arguments of ops.fkaconv (FKACONV_ARGS) with some replaced: a value, or a function of the arguments."""
-    def make():
-        a = dict(fkaconv_args(), lengths=None, support_lengths=None)
-        for k, v in kw.items():
-            a[k] = v(a) if callable(v) else v
-        return tuple(a[k] for k in FKACONV_ARGS)
-    return make
-
-
-def _weights_with(key, value):
-    return _with(weights=lambda a: {**a["weights"], key: value})
-
-
-FKACONV_ERRORS = [
-    ErrorCase(_with(x=lambda a: a["x"][0]), RuntimeError, r"x must be \[B, Cin, N\], got \[4, 40\]"),
-    ErrorCase(_with(pos=lambda a: a["pos"][:, :2]), RuntimeError,
-              r"pos must be \[B, 3, N\] = \[2, 3, 40\], got \[2, 2, 40\]"),
-    ErrorCase(_with(support=lambda a: a["support"][:1]), RuntimeError, r"support must be \[B, 3, M\] with B = 2"),
-    ErrorCase(_with(idx=lambda a: a["idx"][:, :3]), RuntimeError,
-              r"idx must be \[B, M, K\] = \[2, 12, K\], got \[2, 3, 8\]"),
-    ErrorCase(_with(idx=lambda a: a["idx"].int()), RuntimeError, "idx must be int64, got torch.int32"),
-    ErrorCase(_with(pos=lambda a: a["pos"].half(), support=lambda a: a["support"].half()), RuntimeError,
-              "pos must be float32 or float64, got torch.float16"),
-    ErrorCase(_with(support=lambda a: a["support"].double()), RuntimeError, "support must have the dtype of pos"),
-    ErrorCase(_with(x=lambda a: a["x"].long()), RuntimeError, "x must be a floating-point tensor, got torch.int64"),
-    ErrorCase(_with(lengths=torch.tensor([40, 3], dtype=torch.int32)), RuntimeError, "lengths must be int64"),
-    ErrorCase(_with(support_lengths=torch.tensor([3])), RuntimeError,
-              r"support_lengths must be \[B\] = \[2\], got \[1\]"),
-    ErrorCase(_with(idx=lambda a: a["idx"].clone().index_fill_(2, torch.tensor([0]), 40)), ValueError,
-              r"idx must lie in \[-1, N\) = \[-1, 40\), got values in \[0, 40\]", reads_values=True),
-    ErrorCase(_with(idx=lambda a: a["idx"].clone().index_fill_(2, torch.tensor([0]), -2)), ValueError,
-              r"idx must lie in \[-1, N\) = \[-1, 40\), got values in \[-2, 39\]", reads_values=True),
-    ErrorCase(_with(lengths=torch.tensor([41, 3])), ValueError,
-              r"lengths must lie in \[0, N\] = \[0, 40\], got values in \[3, 41\]", reads_values=True),
-    ErrorCase(_with(support_lengths=torch.tensor([-1, 3])), ValueError,
-              r"support_lengths must lie in \[0, M\] = \[0, 12\]", reads_values=True),
-    ErrorCase(_with(weights=lambda a: {k: v for k, v in a["weights"].items() if k != "alpha"}), RuntimeError,
-              r"weights lacks \['alpha'\]"),
-    ErrorCase(_weights_with("fc1", torch.zeros(16, 2)), RuntimeError, r"weights\['fc1'\] must be \[S, 3\]"),
-    ErrorCase(_weights_with("fc2", torch.zeros(16, 16)), RuntimeError,
-              r"weights\['fc2'\] must be \[S, 2S\] = \[16, 32\]"),
-    ErrorCase(_weights_with("alpha", torch.ones(2)), RuntimeError,
-              r"weights\['alpha'\] must have one element, got \[2\]"),
-    ErrorCase(_weights_with("cv_weight", torch.zeros(5, 3, 16)), RuntimeError,
-              r"weights\['cv_weight'\] must be \[Cout, Cin, S\] = \[Cout, 4, 16\]"),
-    ErrorCase(_weights_with("bn1_bias", torch.zeros(15)), RuntimeError,
-              r"weights\['bn1_bias'\] must be \[S\] = \[16\]"),
-    ErrorCase(_weights_with("cv_bias", torch.zeros(4)), RuntimeError,
-              r"weights\['cv_bias'\] must be \[Cout\] = \[5\]"),
-]
-
-
-class TestFKAConvErrors(OpErrorTester):  # registered kernels and every error message (tests/op_tester.py)
-    spec = OpSpec(name="fkaconv", composite=True, kernels=("CPU", "Meta", "Autograd"), errors=FKACONV_ERRORS,
-                  also_registered=("fkaconv_stats", "fkaconv_aggregate"),
-                  error_call=lambda x, pos, support, idx, w, L, SL: fkaconv(x, pos, support, idx, w, lengths=L,
-                                                                            support_lengths=SL))
-
-
-# ---- the raw ops ------------------------------------------------------------------------------------------------
-def _op_case(names, change=lambda t: {}, **inputs):
-    """The arguments ``names`` of a raw op from op_inputs(**inputs), float32, with ``change(t)`` replaced."""
-    def make():
-        t = op_inputs(dtype=torch.float32, **inputs)
-        t.update(change(t))
-        return tuple(t[k] for k in names)
-    return make
-
-
-def _stats(change=lambda t: {}, **inputs):
-    return _op_case(STATS_ARGS, change, **inputs)
-
-
-def _agg(change=lambda t: {}, **inputs):
-    return _op_case(AGG_ARGS, change, **inputs)
-
-
-STATS_ERRORS = [
-    ErrorCase(_stats(lambda t: {"u": t["u"][..., :2]}), RuntimeError, r"u must be \[B, M, K, 3\], got \[2, 4, 8, 2\]"),
-    ErrorCase(_stats(lambda t: {k: t[k].half() for k in ("u", "w", "fc1", "norm1", "fc2")}), RuntimeError,
-              "u must be float32 or float64"),
-    ErrorCase(_stats(lambda t: {"w": t["w"][:, :, :4]}), RuntimeError,
-              r"w must be \[B, M, K\] = \[2, 4, 8\], got \[2, 4, 4\]"),
-    ErrorCase(_stats(lambda t: {"idx": t["idx"][:1]}), RuntimeError, r"idx must be \[B, M, K\] = \[2, 4, 8\]"),
-    ErrorCase(_stats(lambda t: {"idx": t["idx"].int()}), RuntimeError, "idx must be int64"),
-    ErrorCase(_stats(lambda t: {"fc1": t["fc1"][:, :2]}), RuntimeError, r"fc1 must be \[S, 3\] with S >= 1"),
-    ErrorCase(_stats(lambda t: {"norm1": t["norm1"][:, :2]}), RuntimeError,
-              r"norm1 must be \[B, 3, S\] = \[2, 3, 16\]"),
-    ErrorCase(_stats(lambda t: {"fc2": t["fc2"][:, :16]}), RuntimeError, r"fc2 must be \[S, 2S\] = \[16, 32\]"),
-    ErrorCase(_stats(lambda t: {"w": t["w"].double()}), RuntimeError, r"w must have the dtype of u"),
-    ErrorCase(_stats(lambda t: {"idx": torch.full_like(t["idx"], -3)}), ValueError, "idx must be >= -1",
-              reads_values=True),
-    ErrorCase(_stats(S=65), RuntimeError, "the CPU kernels support S <= 64", backend_only=True),
-]
-AGGREGATE_ERRORS = [
-    ErrorCase(_agg(lambda t: {"x": t["x"][0]}), RuntimeError, r"x must be \[B, N, Cin\] with B = 2, got \[12, 3\]"),
-    ErrorCase(_agg(lambda t: {"x": t["x"].double()}), RuntimeError, "x must have the dtype of u"),
-    ErrorCase(_agg(lambda t: {"norm2": t["norm2"][:1]}), RuntimeError, r"norm2 must be \[B, 3, S\] = \[2, 3, 16\]"),
-    ErrorCase(_agg(lambda t: {"fc3": t["fc3"].t()}), RuntimeError, r"fc3 must be \[S, 2S\] = \[16, 32\]"),
-    ErrorCase(_agg(lambda t: {"idx": t["idx"].clamp_min(0) + 12}), ValueError,
-              r"idx must lie in \[-1, N\) = \[-1, 12\)", reads_values=True),
-]
-
-
-class TestFKAConvStatsOp(OpErrorTester):
-    spec = OpSpec(name="fkaconv_stats", kernels=("CPU", "Meta", "Autograd"), errors=STATS_ERRORS,
-                  also_registered=("_fkaconv_stats_backward",))
-
-
-class TestFKAConvAggregateOp(OpErrorTester):
-    spec = OpSpec(name="fkaconv_aggregate", kernels=("CPU", "Meta", "Autograd"), errors=AGGREGATE_ERRORS,
-                  also_registered=("_fkaconv_aggregate_backward",))
 
 
 # ---- nn.FKAConv, CUDA ---------------------------------------------------------------------------------------------
@@ -159,7 +45,7 @@ def test_fkaconv_cuda_errors_and_validation():
     bad[0, 0, 0] = 40
     with pytest.raises(ValueError, match=r"idx must lie in \[-1, N\) = \[-1, 40\)"):
         fkaconv(a["x"], a["pos"], a["support"], bad, w)
-    with pointfusion.validation(False):  # unchecked: out of range is memory-safe and means missing
+    with pointfusion.value_checks(False):  # unchecked: out of range is memory-safe and means missing
         out, _ = fkaconv(a["x"], a["pos"], a["support"], bad, w)
     ref, _ = fkaconv(a["x"], a["pos"], a["support"], torch.where(bad >= 40, -1, bad), w)
     assert_close(out, ref)
@@ -169,3 +55,73 @@ def test_fkaconv_cuda_errors_and_validation():
     t = op_inputs(dtype=torch.float32, device="cuda")
     with pytest.raises(RuntimeError, match="pointfusion::fkaconv_aggregate: x must be on the device of u"):
         torch.ops.pointfusion.fkaconv_aggregate(*(t[k].cpu() if k == "x" else t[k] for k in AGG_ARGS))
+
+
+# ---- the value-check switch (pointfusion._config) and its deprecated names ------------------------------------------
+def _unchecked_idx_runs(mod, monkeypatch) -> bool:
+    """Whether ops.fkaconv on the accelerator path (the CPU made to behave like CUDA) accepts an out-of-range idx,
+    i.e. skips its syncing value checks; it then treats the index as missing."""
+    a = fkaconv_args()
+    N = a["pos"].shape[2]
+    bad = a["idx"].clone()
+    bad[0, 0, 0] = N
+    with monkeypatch.context() as m:
+        m.setattr(mod, "_ALWAYS_CHECKED", ())
+        try:
+            out, _ = fkaconv(a["x"], a["pos"], a["support"], bad, a["weights"])
+        except ValueError as err:
+            assert "idx must lie in [-1, N)" in str(err)
+            return False
+    assert_close(out, fkaconv(a["x"], a["pos"], a["support"], torch.where(bad >= N, -1, bad), a["weights"])[0])
+    return True
+
+
+def test_value_checks_switch(monkeypatch):
+    mod = importlib.import_module("pointfusion.ops.fkaconv")  # the module (pointfusion.ops.fkaconv is the function)
+    assert pointfusion.value_checks_enabled() and not _unchecked_idx_runs(mod, monkeypatch)  # on by default
+    with pointfusion.value_checks(False):
+        assert not pointfusion.value_checks_enabled() and not _config.syncing_checks_active()
+        assert _unchecked_idx_runs(mod, monkeypatch)
+    assert pointfusion.value_checks_enabled()
+    pointfusion.set_value_checks(False)
+    try:
+        assert _unchecked_idx_runs(mod, monkeypatch)
+    finally:
+        pointfusion.set_value_checks(True)
+    assert not _unchecked_idx_runs(mod, monkeypatch)
+    on, off = {}, {"POINTFUSION_VALUE_CHECKS": "0"}
+    assert _config._value_checks_from_env(on) and not _config._value_checks_from_env(off)
+    assert not _config._value_checks_from_env({"POINTFUSION_VALUE_CHECKS": "false"})
+
+
+def test_value_checks_deprecated_names_warn_once_and_work(monkeypatch):
+    mod = importlib.import_module("pointfusion.ops.fkaconv")
+    monkeypatch.setattr(_config, "_warned_deprecated", set())
+    for old, new in _config.DEPRECATED_NAMES.items():
+        assert old not in pointfusion.__all__ and new in pointfusion.__all__
+        with pytest.warns(DeprecationWarning, match=rf"pointfusion\.{old} is deprecated, use pointfusion\.{new}"):
+            alias = getattr(pointfusion, old)
+            result = alias(False) if old != "validation_enabled" else alias()
+        if old == "validation":  # the context manager
+            with result:
+                assert not pointfusion.value_checks_enabled() and _unchecked_idx_runs(mod, monkeypatch)
+            assert pointfusion.value_checks_enabled()
+        elif old == "set_validation":
+            try:
+                assert not pointfusion.value_checks_enabled() and _unchecked_idx_runs(mod, monkeypatch)
+            finally:
+                pointfusion.set_value_checks(True)
+        else:
+            assert result is True
+    with warnings.catch_warnings():  # once: the second use is silent
+        warnings.simplefilter("error")
+        with pointfusion.validation(False):
+            assert not pointfusion.validation_enabled()
+        pointfusion.set_validation(True)
+        assert pointfusion.validation_enabled() and _config.validation_enabled()  # the internal name: silent
+    # the old environment variable: still read (when the new one is unset), and warns once
+    with pytest.warns(DeprecationWarning, match="POINTFUSION_VALIDATE is deprecated, use POINTFUSION_VALUE_CHECKS"):
+        assert not _config._value_checks_from_env({"POINTFUSION_VALIDATE": "0"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _config._value_checks_from_env({"POINTFUSION_VALIDATE": "0", "POINTFUSION_VALUE_CHECKS": "1"})
