@@ -97,11 +97,17 @@ def test_value_checks_switch(monkeypatch):
 def test_value_checks_deprecated_names_warn_once_and_work(monkeypatch):
     mod = importlib.import_module("pointfusion.ops.fkaconv")
     monkeypatch.setattr(_config, "_warned_deprecated", set())
+    with warnings.catch_warnings():  # the name ops/fkaconv.py reads internally stays silent
+        warnings.simplefilter("error")
+        assert _config.validation_enabled()
+    assert set(pointfusion._DEPRECATED) == set(_config.DEPRECATED_NAMES)  # the package's lazy names: the same list
     for old, new in _config.DEPRECATED_NAMES.items():
         assert old not in pointfusion.__all__ and new in pointfusion.__all__
-        with pytest.warns(DeprecationWarning, match=rf"pointfusion\.{old} is deprecated, use pointfusion\.{new}"):
+        message = rf"pointfusion\.{old} is deprecated, use pointfusion\.{new}"
+        with pytest.warns(DeprecationWarning, match=message) as rec:
             alias = getattr(pointfusion, old)
             result = alias(False) if old != "validation_enabled" else alias()
+        assert len(rec) == 1 and rec[0].filename == __file__  # attributed to the caller's line
         if old == "validation":  # the context manager
             with result:
                 assert not pointfusion.value_checks_enabled() and _unchecked_idx_runs(mod, monkeypatch)
@@ -118,7 +124,7 @@ def test_value_checks_deprecated_names_warn_once_and_work(monkeypatch):
         with pointfusion.validation(False):
             assert not pointfusion.validation_enabled()
         pointfusion.set_validation(True)
-        assert pointfusion.validation_enabled() and _config.validation_enabled()  # the internal name: silent
+        assert pointfusion.validation_enabled()
     # the old environment variable: still read (when the new one is unset), and warns once
     with pytest.warns(DeprecationWarning, match="POINTFUSION_VALIDATE is deprecated, use POINTFUSION_VALUE_CHECKS"):
         assert not _config._value_checks_from_env({"POINTFUSION_VALIDATE": "0"})
