@@ -94,6 +94,29 @@ def test_points_given_twice_change_nothing(preset):
     torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("tie_break", [True, False])
+def test_grid_points_moved_by_1um_change_little(monkeypatch, tie_break):
+    """Points on a pixel lattice (what depth maps and projected LiDAR give) sit on half-pixel ties at the stride-2
+    scales; the principal-point shift keeps a 1 um move from flipping their pixels (without it, it does)."""
+    import pointfusion.models.pointfusion as pm
+
+    if not tie_break:
+        monkeypatch.setattr(pm, "TIE_BREAK_PX", (0.0, 0.0))
+    torch.manual_seed(0)
+    model = perturb_depth_heads(small(), scale=0.3).eval()
+    H, W = 48, 64
+    K = camera(1, H, W)
+    v, u = torch.meshgrid(torch.arange(1.0, H, 4), torch.arange(1.0, W, 4), indexing="ij")  # odd columns, rows
+    z = 2.0 + torch.rand(u.shape, generator=torch.Generator().manual_seed(1))  # no 3D kNN ties: pixel ties only
+    pts = torch.stack([(u - K[0, 0, 2]) / K[0, 0, 0] * z, (v - K[0, 1, 2]) / K[0, 1, 1] * z, z], -1).reshape(1, -1, 3)
+    rgb = torch.rand(1, 3, H, W, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        a = model(rgb, pts, K)["depth"]
+        b = model(rgb, pts + torch.tensor([1e-6, 1e-6, 0.0]), K)["depth"]
+    change = ((b - a).abs() / a).max().item()
+    assert (change < 1e-3) if tie_break else (change > 1e-3), change
+
+
 def test_repeats_marks_later_copies_only():
     from pointfusion.models.pointfusion import _repeats
 
@@ -262,7 +285,12 @@ def test_untrained_fill_model_is_the_fill():
     model, K, pts, lengths = ragged_pair(H, W, 60, 9)
     out = model(torch.rand(2, 3, H, W), pts, K, lengths=lengths)
     torch.testing.assert_close(out["depth"], out["fill"], rtol=1e-5, atol=0)
-    fill = ops.densify(pts, K, (48, 64), lengths=lengths, sectors=model.config.fill_sectors).depth[..., :H, :W]
+    from pointfusion.models.pointfusion import TIE_BREAK_PX
+
+    K_tie = K.clone()
+    K_tie[:, 0, 2] += TIE_BREAK_PX[0]
+    K_tie[:, 1, 2] += TIE_BREAK_PX[1]
+    fill = ops.densify(pts, K_tie, (48, 64), lengths=lengths, sectors=model.config.fill_sectors).depth[..., :H, :W]
     torch.testing.assert_close(out["fill"], fill, rtol=1e-5, atol=1e-6)
     for d in out["multiscale"]:
         assert torch.isfinite(d).all() and (d > 0).all()

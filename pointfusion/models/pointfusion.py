@@ -147,6 +147,12 @@ class FusionNet(nn.Module):
         return f, logd, c
 
 
+# Points are assigned to pixels by rounding their projections. Points taken from a pixel grid (depth maps, projected
+# LiDAR, the evaluation's draws) land exactly on half-pixel ties at the stride-2 scales, where a float's last bit
+# picks the pixel, so a 1 um move changed the output by up to 2%. Shifting every scale's principal point by this
+# fraction of a pixel moves the ties off such lattices (the fill's sectors do the same, docs/ops_densify.md).
+TIE_BREAK_PX = (2.0 ** -7, 2.0 ** -8)
+
 GUIDANCE_CHANNELS = 4
 """Per-scale guidance of the fill model: log fill, log sparse depth (0 without a point), point mask, log(1 + distance
 to the nearest point in pixels of that scale)."""
@@ -232,9 +238,11 @@ class PointFusion(nn.Module):
 
         # per-scale projections of the (compacted, valid) points; the fill model's guidance per scale
         projs = []
+        tie_break = torch.zeros(3, 3, device=intrinsics.device)
+        tie_break[0, 2], tie_break[1, 2] = TIE_BREAK_PX
         for s, size in enumerate(sizes):
             K_s = ops.scale_intrinsics(intrinsics, (Hp, Wp), size, mode="stride") if s else intrinsics
-            projs.append(ops.project_points(pts, K_s, size, lengths=lengths))
+            projs.append(ops.project_points(pts, K_s.float() + tie_break, size, lengths=lengths))
         if self.uses_fill:
             guides, logfill = zip(*(self._guidance(p, size, lengths, u) for p, size in zip(projs, sizes)))
             sparse_in = guides[0]
