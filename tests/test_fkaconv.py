@@ -54,9 +54,11 @@ def _compare(out, ref, sample):
     (y, radius), (y_ref, radius_ref) = out, ref
     f64 = y_ref.dtype == torch.float64
     assert y.shape == y_ref.shape and y.dtype == y_ref.dtype, (y.shape, y_ref.shape, y.dtype, y_ref.dtype)
-    assert_close(y.cpu(), y_ref, **(TOL if f64 else TOL32))
+    on_cpu = y.device.type == "cpu"  # float32 on CUDA: the parity tolerance (another summation order)
+    assert_close(y.cpu(), y_ref, **(TOL if f64 else TOL32 if on_cpu else PARITY_TOL32))
     assert radius.shape == (1,) and not radius.requires_grad
-    assert_close(radius.cpu(), radius_ref, rtol=1e-12 if f64 else 1e-6, atol=0)
+    radius_tol = dict(rtol=1e-12, atol=0) if f64 else dict(rtol=1e-6, atol=0) if on_cpu else PARITY_TOL32
+    assert_close(radius.cpu(), radius_ref, **radius_tol)
 
 
 def _grad_samples(device):
