@@ -174,7 +174,7 @@ def count_ops(device: str) -> None:
     print(f"FKAConv B32 N=M=512 64->64 K16 on {device}: ops per call (top-level computing / leaf computing / "
           f"item reads; CPU item reads are the C++ CPU kernels' own idx checks, not device syncs)")
     for validation in (True, False):
-        with pointfusion.validation(validation):
+        with pointfusion.value_checks(validation):
             for name, fn in (("eval forward", fwd), ("train forward+backward", fwd_bwd)):
                 print(f"  validation {'on ' if validation else 'off'} {name:24s} {counts(fn)}")
 

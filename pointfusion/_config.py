@@ -95,11 +95,6 @@ def deprecated_alias(old: str) -> Callable:
     return alias
 
 
-# Internal, silent: pointfusion/ops/fkaconv.py still reads this name (its owner moves it to value_checks_enabled,
-# then this line goes). The public pointfusion.validation_enabled warns (deprecated_alias).
-validation_enabled = value_checks_enabled
-
-
 def set_use_reference(enabled: bool) -> None:
     """Routes every op to its pure-PyTorch reference in ``pointfusion.reference`` (slow; for debugging, or to
     run on a device the kernels were not built for). Off by default; env ``POINTFUSION_USE_REFERENCE=1``."""

@@ -103,7 +103,7 @@ def fkaconv_cases():
             ok = all(torch.allclose(a, b, rtol=tol, atol=tol) for a, b in zip(*outs))
             bad = idx.clone()
             bad[-1, -1, -1] = N + 5  # out of range: treated as missing, never read
-            with pointfusion.validation(False):
+            with pointfusion.value_checks(False):
                 out, _ = fkaconv(x.cuda(), pos.cuda(), support.cuda(), bad.cuda(), reference.lcp_weights(module))
             # the raw ops with the bad index: the kernels must not read past x
             c = dict(device="cuda", dtype=dtype)
@@ -140,7 +140,7 @@ def densify_cases():
             L = torch.randint(0, N + 1, (B,), generator=g)
             cpu = densify_uv(uv, z, (H, W), lengths=L, sectors=sectors, power=1.5)
             gpu = densify_uv(uv.cuda(), z.cuda(), (H, W), lengths=L.cuda(), sectors=sectors, power=1.5)
-            with pointfusion.validation(False):  # lengths past N and below 0: clamped by the kernel
+            with pointfusion.value_checks(False):  # lengths past N and below 0: clamped by the kernel
                 bad = torch.full((B,), N + 7, dtype=torch.int64)
                 if B > 1:
                     bad[1] = -4

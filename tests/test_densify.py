@@ -449,7 +449,7 @@ def test_densify_cuda_errors_validation_and_determinism():
         DENSIFY(uv, z, torch.tensor([30]), 6, 8, 4, 2.0)
     with pytest.raises(ValueError, match=r"pointfusion::densify: lengths must lie in \[0, N\] = \[0, 30\]"):
         densify_uv(uv, z, (6, 8), lengths=torch.tensor([31], device="cuda"))
-    with pointfusion.validation(False):  # unchecked lengths are clamped to [0, N], never out of bounds
+    with pointfusion.value_checks(False):  # unchecked lengths are clamped to [0, N], never out of bounds
         out = densify_uv(uv, z, (6, 8), lengths=torch.tensor([99], device="cuda"))
         assert torch.equal(out.distance.cpu(), densify_uv(uv.cpu(), z.cpu(), (6, 8)).distance)
         out = densify_uv(uv, z, (6, 8), lengths=torch.tensor([-3], device="cuda"))
@@ -468,7 +468,7 @@ def test_densify_cuda_graph_capture():
     want = densify_uv(uv, z, (57, 76), lengths=L)
     torch.cuda.synchronize()
     graph = torch.cuda.CUDAGraph()
-    with pointfusion.validation(False), torch.cuda.graph(graph):   # no host sync inside the op
+    with pointfusion.value_checks(False), torch.cuda.graph(graph):   # no host sync inside the op
         out = densify_uv(uv, z, (57, 76), lengths=L)
     graph.replay()
     torch.cuda.synchronize()

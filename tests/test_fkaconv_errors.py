@@ -97,9 +97,6 @@ def test_value_checks_switch(monkeypatch):
 def test_value_checks_deprecated_names_warn_once_and_work(monkeypatch):
     mod = importlib.import_module("pointfusion.ops.fkaconv")
     monkeypatch.setattr(_config, "_warned_deprecated", set())
-    with warnings.catch_warnings():  # the name ops/fkaconv.py reads internally stays silent
-        warnings.simplefilter("error")
-        assert _config.validation_enabled()
     assert set(pointfusion._DEPRECATED) == set(_config.DEPRECATED_NAMES)  # the package's lazy names: the same list
     for old, new in _config.DEPRECATED_NAMES.items():
         assert old not in pointfusion.__all__ and new in pointfusion.__all__

@@ -231,7 +231,7 @@ def test_knn_cuda_errors():
         OP(q, q, torch.tensor([5]), None, 2)
     with pytest.raises(ValueError, match=r"points_lengths must lie in \[0, N\]"):
         knn(q, q, 2, points_lengths=torch.tensor([9], device="cuda"))
-    with pointfusion.validation(False):  # unchecked values are clamped, never out of bounds
+    with pointfusion.value_checks(False):  # unchecked values are clamped, never out of bounds
         out = knn(q, q, 2, points_lengths=torch.tensor([9], device="cuda"))
     assert torch.equal(out.idx.cpu(), knn(q.cpu(), q.cpu(), 2).idx)
 

@@ -114,7 +114,7 @@ def test_projection_cuda_errors_and_validation():
         sparse_depth(pix, depth, (4, 4))
     with pytest.raises(RuntimeError, match="pix and depth must be on the same device"):
         SPARSE(pix, depth.cpu(), 4, 4, "min")
-    with pointfusion.validation(False):  # unchecked out-of-range values are treated as -1, never out of bounds
+    with pointfusion.value_checks(False):  # unchecked out-of-range values are treated as -1, never out of bounds
         for reduce in ("min", "mean"):
             dm, mask = sparse_depth(pix, depth, (4, 4), reduce=reduce)
             want = sparse_depth(torch.tensor([[0, 3, -1, -1]]), depth.cpu(), (4, 4), reduce=reduce)

@@ -359,7 +359,7 @@ def test_scatter_gather_cuda_errors_and_validation():
         gather_from_image(torch.rand(1, 2, 2, 2, device="cuda"), pix)
     clean = torch.tensor([[0, 3, -1, -1]])
     img = torch.rand(1, 2, 2, 2, device="cuda", requires_grad=True)
-    with pointfusion.validation(False):  # unchecked out-of-range values are treated as -1, never out of bounds
+    with pointfusion.value_checks(False):  # unchecked out-of-range values are treated as -1, never out of bounds
         for reduce in REDUCES:
             assert torch.equal(scatter_to_image(f, pix, (2, 2), reduce=reduce).cpu(),
                                scatter_to_image(f.cpu(), clean, (2, 2), reduce=reduce))

@@ -119,7 +119,7 @@ def check_ranges(op: str, checks: Sequence[tuple]) -> None:
 def check_lengths_values(op: str, name: str, lengths: Optional[torch.Tensor], size: int, size_name: str) -> None:
     """Value check of a lengths tensor on an accelerator (the C++ CPU kernels check CPU tensors themselves).
 
-    Synchronises with the device, so it is skipped when validation is off and inside torch.compile.
+    Synchronises with the device, so it is skipped when value checks are off and inside torch.compile.
     """
     check_lengths_values_all(op, [(name, lengths, size, size_name)])
 
@@ -142,7 +142,7 @@ def register_autocast_fp32(op: str) -> None:
 
 def check_pix_values(op: str, pix: torch.Tensor, size: int) -> None:
     """Value check of a pixel-index tensor on an accelerator: every entry in [-1, size) (the C++ CPU kernels check
-    CPU tensors themselves). Synchronises with the device: callers skip it when validation is off."""
+    CPU tensors themselves). Synchronises with the device: callers skip it when value checks are off."""
     if pix.device.type != "cpu":
         check_ranges(op, [("pix", pix, -1, size - 1, f"[-1, H*W) = [-1, {size})")])
 

@@ -112,10 +112,10 @@ def _check_args(x, pos, support, idx, weights, lengths, support_lengths):
 
 def _check_values(idx: Tensor, N: int, lengths, support_lengths, M: int) -> None:
     """Value checks (ValueError). They synchronise with the device: always run on the CPU, on CUDA only when
-    validation is on; never inside torch.compile. Unchecked out-of-range values are treated as missing."""
+    value checks are on; never inside torch.compile. Unchecked out-of-range values are treated as missing."""
     if torch.compiler.is_compiling():
         return
-    if idx.device.type not in _ALWAYS_CHECKED and not _config.validation_enabled():
+    if idx.device.type not in _ALWAYS_CHECKED and not _config.value_checks_enabled():
         return
     check_ranges("fkaconv", [("lengths", lengths, 0, N, f"[0, N] = [0, {N}]"),
                              ("support_lengths", support_lengths, 0, M, f"[0, M] = [0, {M}]"),
@@ -141,7 +141,7 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
         pos: [B, 3, N] float32/float64 input coordinates.
         support: [B, 3, M], dtype of ``pos``: support-point coordinates.
         idx: [B, M, K] int64 neighbour indices into the N points, -1 = none. Values must lie in [-1, N)
-            (checked on the CPU, and on CUDA while validation is on; otherwise out-of-range = missing).
+            (checked on the CPU, and on CUDA while value checks are on; otherwise out-of-range = missing).
         weights: dict with fc1 [S, 3], fc2 and fc3 [S, 2S] (Conv2d shapes accepted), bn1_weight, bn1_bias,
             bn2_weight, bn2_bias [S], alpha, beta, norm_radius (one element each), cv_weight [Cout, Cin, S]
             ([Cout, Cin, 1, S] accepted), cv_bias [Cout] or None (see ``pointfusion.reference.lcp_weights``).

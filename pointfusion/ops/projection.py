@@ -200,7 +200,7 @@ def sparse_depth(pix: Tensor, depth: Tensor, image_size: Sequence[int], *, reduc
 
     Deterministic on every backend (on CUDA, "min" is an integer atomicMin on the depth's bits, which order like
     the positive floats they encode; "mean" sums each pixel's points in index order). Under autocast the op
-    runs in float32. pix outside [-1, H*W) raises on the CPU, and on CUDA when validation is on. With the opt-in
+    runs in float32. pix outside [-1, H*W) raises on the CPU, and on CUDA when value checks are on. With the opt-in
     reference fallback (``pointfusion.set_use_reference(True)``) it runs :func:`pointfusion.reference.sparse_depth`.
     """
     H, W = image_size_arg("sparse_depth", image_size)

@@ -34,8 +34,8 @@ def scatter_to_image(features: Tensor, pix: Tensor, image_size: Sequence[int], *
 
     The forward is deterministic on every backend: each pixel reduces its points in increasing index (on CUDA
     through a stable sort by pixel, no float atomics), so CPU and CUDA agree bit for bit. The backward reads
-    each point's pixel (no atomics either). pix outside [-1, H*W) raises on the CPU, and on CUDA when validation
-    is on. The op keeps the features' dtype under autocast. With the opt-in reference fallback
+    each point's pixel (no atomics either). pix outside [-1, H*W) raises on the CPU, and on CUDA when value checks
+    are on. The op keeps the features' dtype under autocast. With the opt-in reference fallback
     (``pointfusion.set_use_reference(True)``) it runs :func:`pointfusion.reference.scatter_to_image` instead.
 
     Example:
@@ -62,7 +62,7 @@ def gather_from_image(image: Tensor, pix: Tensor) -> Tensor:
         the backward is a scatter-add, deterministic on the CPU; on CUDA it uses atomics, or the sorted
         (deterministic) scatter when ``torch.are_deterministic_algorithms_enabled()``.
 
-    pix outside [-1, H*W) raises on the CPU, and on CUDA when validation is on. Keeps the dtype under autocast.
+    pix outside [-1, H*W) raises on the CPU, and on CUDA when value checks are on. Keeps the dtype under autocast.
     With the opt-in reference fallback (``pointfusion.set_use_reference(True)``) it runs
     :func:`pointfusion.reference.gather_from_image` instead.
 
