@@ -129,10 +129,10 @@ def _load_checkpoint(args, cmd: str, device):
     import pickle
 
     from .checkpoint import CheckpointError
-    from .inference import _cached_model, _resolve
+    from .inference import _cached_model, checkpoint_path
 
     try:
-        ckpt_dir = _resolve(args.checkpoint)
+        ckpt_dir = checkpoint_path(args.checkpoint)
     except FileNotFoundError as e:
         raise UsageError(f"pointfusion {cmd}: --checkpoint {args.checkpoint or '(default)'}: {e}") from e
     try:

@@ -20,7 +20,7 @@ def add_train_parser(sub) -> None:
     t.add_argument("--resume", nargs="?", const="", metavar="auto|PATH",
                    help="continue exactly from a checkpoint: bare = the latest in output_dir, auto = the same or a "
                         "new run when there is none, PATH = a checkpoint or run folder")
-    t.add_argument("--init-weights", dest="init_weights", metavar="PATH",
+    t.add_argument("--init-weights", dest="init_weights", metavar="NAME|PATH",
                    help="start a new run from a checkpoint's weights (fine-tuning with this run's config: sizes, "
                         "batch, schedule and data may differ; the model config must match)")
     t.add_argument("--output-dir", dest="output_dir", help="run folder (config key output_dir)")
@@ -68,7 +68,14 @@ def _train(args) -> int:
     else:
         cfg = TrainConfig()
     cfg = apply_overrides(cfg, overrides)
-    with Trainer(cfg, resume=resume, init_weights=args.init_weights) as trainer:
+    init = None
+    if args.init_weights:
+        from .inference import checkpoint_path
+        try:
+            init = checkpoint_path(args.init_weights)  # a shipped name (pointfusion-small) or a path
+        except (FileNotFoundError, ckpt.CheckpointError) as e:
+            raise type(e)(f"pointfusion train --init-weights {args.init_weights}: {e}") from None
+    with Trainer(cfg, resume=resume, init_weights=init) as trainer:
         if trainer.info.is_main:
             what = (f"resuming {resume} at step {trainer.step}" if resume is not None else
                     f"new run from the weights of {args.init_weights}" if args.init_weights else "new run")

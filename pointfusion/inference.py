@@ -36,8 +36,8 @@ from torch import Tensor, nn
 from . import checkpoint as ckpt
 from . import ops
 
-__all__ = ["Prediction", "predict", "run_model", "working_side", "depth_confidence", "load_model", "SHIPPED",
-           "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
+__all__ = ["Prediction", "predict", "run_model", "working_side", "depth_confidence", "load_model", "checkpoint_path",
+           "SHIPPED", "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
 
 DEFAULT_MAX_SIDE = 320
 """Working resolution (longer side, pixels) of ``max_side="auto"`` for a model that does not record the size it was
@@ -80,7 +80,9 @@ def default_checkpoint() -> Path:
     raise FileNotFoundError(_NO_DEFAULT.format(names=list(SHIPPED), dir=WEIGHTS_DIR))
 
 
-def _resolve(name_or_path: Union[str, Path, None]) -> Path:
+def checkpoint_path(name_or_path: Union[str, Path, None]) -> Path:
+    """The checkpoint folder a name (:data:`SHIPPED`), a path (checkpoint or run folder) or None (the default)
+    means; FileNotFoundError / CheckpointError when there is none."""
     if name_or_path is None:
         return default_checkpoint()
     if isinstance(name_or_path, str) and name_or_path in SHIPPED:
@@ -113,7 +115,7 @@ def load_model(name_or_path: Union[str, Path, None] = None, *, device: Union[str
 
     import pickle
 
-    d = _resolve(name_or_path)
+    d = checkpoint_path(name_or_path)
     try:
         weights, index = ckpt.load_tensors(d, "model", verify=verify)
     except (pickle.UnpicklingError, RuntimeError, EOFError) as e:
@@ -159,7 +161,7 @@ _cache: dict = {}
 
 
 def _cached_model(checkpoint, device: torch.device) -> nn.Module:
-    d = _resolve(checkpoint)
+    d = checkpoint_path(checkpoint)
     index = d / "model.index.json"
     key = (str(d.resolve()), index.stat().st_mtime_ns, str(device))
     with _cache_lock:

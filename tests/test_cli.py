@@ -210,6 +210,8 @@ def test_train_config_errors(capsys, tmp_path):
     assert code == 2 and "--config" in err and "no such file" in err
     code, out, err = run_cli(["train", "--resume", "--output-dir", tmp_path / "empty"], capsys)
     assert code == 2 and "no checkpoint in" in err and "--resume auto" in err
+    code, out, err = run_cli(["train", "--init-weights", tmp_path / "none", "--output-dir", tmp_path], capsys)
+    assert code == 2 and "--init-weights" in err and "no such file" in err
 
 
 def _train_cmd(out, steps):
