@@ -53,12 +53,12 @@ def test_output_shapes(H, W, N):
     model = small().eval()
     K = camera(2, H, W)
     out = model(torch.rand(2, 3, H, W), points_in_view(2, N, K, H, W), K)
-    assert out["depth"].shape == (2, 1, H, W) and out["confidence"].shape == (2, 1, H, W)
+    assert out["depth"].shape == (2, 1, H, W) and out["gate"].shape == (2, 1, H, W)
     assert len(out["multiscale"]) == 5
     ms = out["multiscale"]
     assert ms[0].shape[-2] >= H and ms[-1].shape[-2] == ms[0].shape[-2] // 16
     assert torch.isfinite(out["depth"]).all() and (out["depth"] > 0).all()
-    assert ((out["confidence"] > 0) & (out["confidence"] < 1)).all()
+    assert ((out["gate"] > 0) & (out["gate"] < 1)).all()
 
 
 def test_ragged_and_invalid_points_are_ignored():
@@ -145,7 +145,7 @@ def test_gradients_reach_every_parameter(preset):
     H, W = 32, 32
     K = camera(2, H, W)
     out = model(torch.rand(2, 3, H, W), points_in_view(2, 40, K, H, W), K)
-    loss = sum(d.mean() for d in out["multiscale"]) + out["confidence"].mean()
+    loss = sum(d.mean() for d in out["multiscale"]) + out["gate"].mean()
     loss.backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     assert not missing, missing
@@ -174,7 +174,7 @@ def test_ablation_no_confidence():
     model = small(use_confidence=False).eval()
     K = camera(1, 32, 32)
     out = model(torch.rand(1, 3, 32, 32), points_in_view(1, 10, K, 32, 32), K)
-    assert torch.equal(out["confidence"], torch.ones_like(out["confidence"]))
+    assert torch.equal(out["gate"], torch.ones_like(out["gate"]))
 
 
 def test_eval_is_bitwise_reproducible():
@@ -246,7 +246,7 @@ def test_cuda_matches_cpu_forward_and_backward(N):
     outs = []
     for model, dev in ((cpu, "cpu"), (gpu, "cuda")):
         out = model(rgb.to(dev), pts.to(dev), K.to(dev))
-        loss = sum(d.log().mean() for d in out["multiscale"]) + out["confidence"].mean()
+        loss = sum(d.log().mean() for d in out["multiscale"]) + out["gate"].mean()
         loss.backward()
         outs.append((out["depth"].detach().cpu(),
                      {n: None if p.grad is None else p.grad.cpu() for n, p in model.named_parameters()}))

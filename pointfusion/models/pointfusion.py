@@ -159,7 +159,7 @@ to the nearest point in pixels of that scale)."""
 
 
 class PointFusion(nn.Module):
-    """Point-Fusion: ``forward(rgb, points, intrinsics, *, lengths=None) -> dict(depth, confidence, multiscale)``.
+    """Point-Fusion: ``forward(rgb, points, intrinsics, *, lengths=None) -> dict(depth, gate, multiscale)``.
 
     ``PointFusion()`` is the fill-refining default (``prior="fill"``, see :class:`PointFusionConfig`);
     ``PointFusion.paper()`` the paper's network.
@@ -171,8 +171,9 @@ class PointFusion(nn.Module):
         lengths: optional int64 [B], valid points per sample (default N).
 
     Returns:
-        dict with ``depth`` [B, 1, H, W] (the points' unit, positive), ``confidence`` [B, 1, H, W] in (0, 1) (ones
-        when the confidence predictor is off), ``multiscale`` list of S depth maps [B, 1, H_s, W_s] of the
+        dict with ``depth`` [B, 1, H, W] (the points' unit, positive), ``gate`` [B, 1, H, W] in (0, 1) (the finest
+        Fusion-Net's confidence: how far it trusts its own depth over the coarser scale's; ones when the confidence
+        predictor is off; not an error estimate, which :func:`pointfusion.inference.depth_confidence` gives), ``multiscale`` list of S depth maps [B, 1, H_s, W_s] of the
         padded grid, finest first, ``unit`` [B] the depth unit used (median valid point depth or 1) and, for the
         fill model, ``fill`` [B, 1, H, W] the dense fill the network refined (0 where a sample has no point).
     """
@@ -285,8 +286,8 @@ class PointFusion(nn.Module):
             prev_f, prev_logd = f, (out if logfill[s] is None else logd)
             conf = c
         depth = multiscale[0][..., :H, :W]
-        confidence = conf[..., :H, :W].float() if conf is not None else torch.ones_like(depth)
-        result = {"depth": depth, "confidence": confidence, "multiscale": multiscale, "unit": unit}
+        gate = conf[..., :H, :W].float() if conf is not None else torch.ones_like(depth)
+        result = {"depth": depth, "gate": gate, "multiscale": multiscale, "unit": unit}
         if self.uses_fill:
             has = (lengths > 0).view(B, 1, 1, 1)
             result["fill"] = torch.where(has, torch.exp(logfill[0][..., :H, :W]) * unit.view(B, 1, 1, 1), 0.0)
