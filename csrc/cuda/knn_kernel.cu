@@ -34,6 +34,16 @@ __device__ __forceinline__ int64_t clamp_len(const int64_t* lengths, int64_t b, 
   return v < 0 ? 0 : (v > size ? size : v);
 }
 
+// An empty register list: every slot the sentinel (+inf, kNone).
+template <typename T, int KB>
+__device__ __forceinline__ void clear_list(T (&dist)[KB], int32_t (&idx)[KB]) {
+#pragma unroll
+  for (int j = 0; j < KB; ++j) {
+    dist[j] = pf_inf<T>();
+    idx[j] = kNone;
+  }
+}
+
 // Writes the first k entries of a sorted register list as the final answer (sentinel -> -1 / +inf).
 template <typename T, int KB>
 __device__ __forceinline__ void write_final(const T (&dist)[KB], const int32_t (&idx)[KB], int64_t k, T* out_dist,
@@ -98,11 +108,7 @@ knn_kernel(const T* __restrict__ queries,          // [B, M, D]
 
   T best_dist[KB];
   int32_t best_idx[KB];
-#pragma unroll
-  for (int j = 0; j < KB; ++j) {
-    best_dist[j] = pf_inf<T>();
-    best_idx[j] = kNone;
-  }
+  clear_list(best_dist, best_idx);
   T threshold = active ? pf_inf<T>() : -pf_inf<T>();
   int count = 0;
 
@@ -188,11 +194,7 @@ __global__ void knn_merge_kernel(const T* __restrict__ scratch_dist,       // [c
   if (qi >= BM) return;
   T best_dist[KB];
   int32_t best_idx[KB];
-#pragma unroll
-  for (int j = 0; j < KB; ++j) {
-    best_dist[j] = pf_inf<T>();
-    best_idx[j] = kNone;
-  }
+  clear_list(best_dist, best_idx);
   for (int64_t s = 0; s < chunks; ++s) {
     const int64_t base = (s * BM + qi) * k;
     for (int64_t j = 0; j < k; ++j) {

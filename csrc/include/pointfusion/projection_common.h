@@ -17,56 +17,31 @@
 
 namespace pointfusion {
 
-PF_HOST_DEVICE inline float pf_mul(float a, float b) {
+// The arithmetic of the rule: on the device the round-to-nearest intrinsics (never contracted into an FMA), on the
+// host plain operators (the CPU build uses -ffp-contract=off).
 #if defined(__CUDA_ARCH__)
-  return __fmul_rn(a, b);
-#else
-  return a * b;
-#endif
-}
-PF_HOST_DEVICE inline double pf_mul(double a, double b) {
-#if defined(__CUDA_ARCH__)
-  return __dmul_rn(a, b);
-#else
-  return a * b;
-#endif
-}
-PF_HOST_DEVICE inline float pf_add(float a, float b) {
-#if defined(__CUDA_ARCH__)
-  return __fadd_rn(a, b);
-#else
-  return a + b;
-#endif
-}
-PF_HOST_DEVICE inline double pf_add(double a, double b) {
-#if defined(__CUDA_ARCH__)
-  return __dadd_rn(a, b);
-#else
-  return a + b;
-#endif
-}
-PF_HOST_DEVICE inline float pf_floor(float a) {
-#if defined(__CUDA_ARCH__)
-  return floorf(a);
-#else
-  return std::floor(a);
-#endif
-}
-PF_HOST_DEVICE inline double pf_floor(double a) {
-#if defined(__CUDA_ARCH__)
-  return ::floor(a);
-#else
-  return std::floor(a);
-#endif
-}
+PF_HOST_DEVICE inline float pf_mul(float a, float b) { return __fmul_rn(a, b); }
+PF_HOST_DEVICE inline double pf_mul(double a, double b) { return __dmul_rn(a, b); }
+PF_HOST_DEVICE inline float pf_add(float a, float b) { return __fadd_rn(a, b); }
+PF_HOST_DEVICE inline double pf_add(double a, double b) { return __dadd_rn(a, b); }
+PF_HOST_DEVICE inline float pf_floor(float a) { return floorf(a); }
+PF_HOST_DEVICE inline double pf_floor(double a) { return ::floor(a); }
 template <typename T>
 PF_HOST_DEVICE inline bool pf_isfinite(T a) {
-#if defined(__CUDA_ARCH__)
   return isfinite(a);
-#else
-  return std::isfinite(a);
-#endif
 }
+#else
+PF_HOST_DEVICE inline float pf_mul(float a, float b) { return a * b; }
+PF_HOST_DEVICE inline double pf_mul(double a, double b) { return a * b; }
+PF_HOST_DEVICE inline float pf_add(float a, float b) { return a + b; }
+PF_HOST_DEVICE inline double pf_add(double a, double b) { return a + b; }
+PF_HOST_DEVICE inline float pf_floor(float a) { return std::floor(a); }
+PF_HOST_DEVICE inline double pf_floor(double a) { return std::floor(a); }
+template <typename T>
+PF_HOST_DEVICE inline bool pf_isfinite(T a) {
+  return std::isfinite(a);
+}
+#endif
 
 // m[0] * x + m[1] * y + m[2] * z, left to right.
 template <typename T>
