@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "pointfusion/checks.h"
+#include "pointfusion/fkaconv_args.h"
 #include "pointfusion/fkaconv_common.h"
 #include "pointfusion/ops.h"
 
@@ -36,13 +37,6 @@ struct Weights {
   const T* norm1;  // [B, 3, S]
   const T* norm2;  // [B, 3, S], nullptr for the stats ops
   int64_t S;
-};
-
-// The transposed weight copies a Weights points to (tiny: 4 S^2 + 3 S values).
-struct TransposedWeights {
-  at::Tensor fc1t, fc2t, fc3t;
-  TransposedWeights(const at::Tensor& fc1, const at::Tensor& fc2, const at::Tensor* fc3)
-      : fc1t(fc1.t().contiguous()), fc2t(fc2.t().contiguous()), fc3t(fc3 ? fc3->t().contiguous() : at::Tensor()) {}
 };
 
 // y[i] += a * x[i]; restrict parameters (kept through inlining) let the compiler vectorise it.
@@ -311,32 +305,18 @@ void backward_layers_1_2(SI S, Row<T>& r, const Weights<T>& p, int64_t b, const 
   }
 }
 
-template <typename T>
-Weights<T> weights_of(const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2, const at::Tensor* norm2,
-                      const at::Tensor* fc3, const TransposedWeights& t) {
-  return Weights<T>{fc1.data_ptr<T>(),
-                    fc2.data_ptr<T>(),
-                    fc3 ? fc3->data_ptr<T>() : nullptr,
-                    t.fc1t.data_ptr<T>(),
-                    t.fc2t.data_ptr<T>(),
-                    fc3 ? t.fc3t.data_ptr<T>() : nullptr,
-                    norm1.data_ptr<T>(),
-                    norm2 ? norm2->data_ptr<T>() : nullptr,
-                    fc1.size(0)};
-}
-
-void check_cpu_kernel_size(const char* op, int64_t S) {
+// The CPU kernels' limit (FkaLimits of fkaconv_args.h): S up to kFkaMaxS, any B.
+void check_cpu_limits(const char* op, int64_t /*B*/, int64_t S) {
   PF_CHECK(S <= kFkaMaxS, op, "the CPU kernels support S <= ", kFkaMaxS, " kernel elements, got S = ", S);
 }
 
-// The pointers and sizes of one kernel call (unused pointers are nullptr); shapes as in include/pointfusion/ops.h.
+// The pointers and sizes of one kernel call (unused pointers are nullptr; shapes as in include/pointfusion/ops.h):
+// those both backends read, plus the weights in both layouts, grad_x [B, N, Cin] and the partials' chunking.
 template <typename T>
-struct Job {
+struct Job : FkaKernelArgs<T> {
   Weights<T> p;
-  const T *x, *u, *w, *grad_F, *grad_mean, *grad_m2, *mean;
-  const int64_t* idx;
-  T *out_F, *out_mean, *out_m2, *grad_x, *grad_u, *grad_w, *partial, *align;
-  int64_t B, M, K, N, Cin, S, chunks;
+  T* grad_x;
+  int64_t S, chunks;
 };
 
 // The workers run one parallel task each. They are flattened (every helper inlined) and compiled for AVX-512,
@@ -472,166 +452,91 @@ PF_CPU_CLONES void grad_x_tasks(const Job<T>& j, int64_t begin, int64_t end) {
   }
 }
 
-// Contiguous inputs and the transposed weights of one call.
-struct Inputs {
-  at::Tensor x, u, w, idx, fc1, fc2, fc3, norm1, norm2;
-  TransposedWeights t;
-  Inputs(const at::Tensor* x_, const at::Tensor& u_, const at::Tensor& w_, const at::Tensor& idx_,
-         const at::Tensor& fc1_, const at::Tensor& norm1_, const at::Tensor& fc2_, const at::Tensor* norm2_,
-         const at::Tensor* fc3_)
-      : x(x_ ? x_->contiguous() : at::Tensor()), u(u_.contiguous()), w(w_.contiguous()), idx(idx_.contiguous()),
-        fc1(fc1_.contiguous()), fc2(fc2_.contiguous()), fc3(fc3_ ? fc3_->contiguous() : at::Tensor()),
-        norm1(norm1_.contiguous()), norm2(norm2_ ? norm2_->contiguous() : at::Tensor()),
-        t(fc1, fc2, fc3_ ? &fc3 : nullptr) {}
+// The kernels' view of one call (fkaconv_kernel_args) and the CPU's own fields.
+template <typename T>
+Job<T> job_of(const FkaconvArgs& a, const at::Tensor& partial = at::Tensor()) {
+  Job<T> j{fkaconv_kernel_args<T>(a, partial)};
+  j.p = Weights<T>{j.fc1, j.fc2, j.fc3, j.fc1t, j.fc2t, j.fc3t, j.norm1, j.norm2, a.S};
+  j.grad_x = a.grad_x.defined() ? a.grad_x.data_ptr<T>() : nullptr;
+  j.S = a.S;
+  j.chunks = (a.M + kRowsPerChunk - 1) / kRowsPerChunk;
+  return j;
+}
 
-  template <typename T>
-  Job<T> job() const {
-    Job<T> j{};
-    j.p = weights_of<T>(fc1, norm1, fc2, norm2.defined() ? &norm2 : nullptr, fc3.defined() ? &fc3 : nullptr, t);
-    j.x = x.defined() ? x.data_ptr<T>() : nullptr;
-    j.u = u.data_ptr<T>();
-    j.w = w.data_ptr<T>();
-    j.idx = idx.data_ptr<int64_t>();
-    j.B = u.size(0);
-    j.M = u.size(1);
-    j.K = u.size(2);
-    j.N = x.defined() ? x.size(1) : 0;
-    j.Cin = x.defined() ? x.size(2) : 0;
-    j.S = fc1.size(0);
-    j.chunks = (j.M + kRowsPerChunk - 1) / kRowsPerChunk;
-    return j;
-  }
-};
+// The forward kernels of a non-empty call: the stats rows, or (kAggregate) the aggregate rows.
+template <bool kAggregate>
+void run_forward(const FkaconvArgs& a) {
+  constexpr const char* name = kAggregate ? "pointfusion::fkaconv_aggregate_cpu" : "pointfusion::fkaconv_stats_cpu";
+  AT_DISPATCH_FLOATING_TYPES(a.u.scalar_type(), name, [&] {
+    const Job<scalar_t> j = job_of<scalar_t>(a);
+    dispatch_kernel_size(a.S, [&](auto SS) {
+      at::parallel_for(0, a.B * a.M, kRowGrain, [&](int64_t begin, int64_t end) {
+        if constexpr (kAggregate) {
+          aggregate_rows(j, SS, begin, end);
+        } else {
+          stats_rows(j, SS, begin, end);
+        }
+      });
+    });
+  });
+}
+
+// The backward kernels of a call (none when it is empty), with the aggregate backward's grad_x pass; returns the
+// parameter-gradient partials.
+template <bool kAggregate>
+at::Tensor run_backward(const FkaconvArgs& a) {
+  constexpr const char* name =
+      kAggregate ? "pointfusion::fkaconv_aggregate_backward_cpu" : "pointfusion::fkaconv_stats_backward_cpu";
+  const at::Tensor partial = a.partials(kRowsPerChunk);
+  if (a.empty) return partial;
+  AT_DISPATCH_FLOATING_TYPES(a.u.scalar_type(), name, [&] {
+    const Job<scalar_t> j = job_of<scalar_t>(a, partial);
+    dispatch_kernel_size(a.S, [&](auto SS) {
+      at::parallel_for(0, a.B * j.chunks, 1,
+                       [&](int64_t begin, int64_t end) { backward_chunks<kAggregate>(j, SS, begin, end); });
+    });
+    if constexpr (kAggregate) {
+      const int64_t cblocks = (a.Cin + kChannelBlock - 1) / kChannelBlock;
+      at::parallel_for(0, a.B * cblocks, 1, [&](int64_t begin, int64_t end) { grad_x_tasks(j, begin, end); });
+    }
+  });
+  return partial;
+}
 
 }  // namespace
 
 std::tuple<at::Tensor, at::Tensor> fkaconv_stats_cpu(const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
                                                      const at::Tensor& fc1, const at::Tensor& norm1,
                                                      const at::Tensor& fc2) {
-  constexpr const char* op = "fkaconv_stats";
-  check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
-  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
-  check_cpu_kernel_size(op, fc1.size(0));
-  check_fkaconv_idx_values_cpu(op, idx, -1);
-  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
-  at::Tensor mean = at::zeros({B, M, S}, u.options());
-  at::Tensor m2 = at::zeros({B, M, S}, u.options());
-  if (B * M == 0 || K == 0) return {mean, m2};
-  const Inputs in(nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
-  AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_cpu", [&] {
-    Job<scalar_t> j = in.job<scalar_t>();
-    j.out_mean = mean.data_ptr<scalar_t>();
-    j.out_m2 = m2.data_ptr<scalar_t>();
-    dispatch_kernel_size(S, [&](auto SS) {
-      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) { stats_rows(j, SS, begin, end); });
-    });
-  });
-  return {mean, m2};
+  const FkaconvArgs a = fkaconv_stats_args(u, w, idx, fc1, norm1, fc2, c10::DeviceType::CPU, check_cpu_limits);
+  if (!a.empty) run_forward<false>(a);
+  return {a.out_mean, a.out_m2};
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor> fkaconv_stats_backward_cpu(
     const at::Tensor& grad_mean, const at::Tensor& grad_m2, const at::Tensor& mean, const at::Tensor& u,
     const at::Tensor& w, const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2) {
-  constexpr const char* op = "_fkaconv_stats_backward";
-  check_fkaconv_inputs(op, nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
-  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
-  check_cpu_kernel_size(op, fc1.size(0));
-  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
-  check_fkaconv_like(op, "grad_mean", grad_mean, {B, M, S}, u);
-  check_fkaconv_like(op, "grad_m2", grad_m2, {B, M, S}, u);
-  check_fkaconv_like(op, "mean", mean, {B, M, S}, u);
-  check_fkaconv_idx_values_cpu(op, idx, -1);
-  const FkaParamLayout L = fka_param_layout(S);
-  const int64_t chunks = (M + kRowsPerChunk - 1) / kRowsPerChunk;
-  at::Tensor grad_u = at::zeros_like(u, at::MemoryFormat::Contiguous);
-  at::Tensor grad_w = at::zeros_like(w, at::MemoryFormat::Contiguous);
-  at::Tensor partial = at::zeros({B, chunks, L.size}, u.options());
-  if (B * M > 0 && K > 0) {
-    const Inputs in(nullptr, u, w, idx, fc1, norm1, fc2, nullptr, nullptr);
-    const at::Tensor gm = grad_mean.contiguous(), gs = grad_m2.contiguous(), mu = mean.contiguous();
-    AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_stats_backward_cpu", [&] {
-      Job<scalar_t> j = in.job<scalar_t>();
-      j.grad_mean = gm.data_ptr<scalar_t>();
-      j.grad_m2 = gs.data_ptr<scalar_t>();
-      j.mean = mu.data_ptr<scalar_t>();
-      j.grad_u = grad_u.data_ptr<scalar_t>();
-      j.grad_w = grad_w.data_ptr<scalar_t>();
-      j.partial = partial.data_ptr<scalar_t>();
-      dispatch_kernel_size(S, [&](auto SS) {
-        at::parallel_for(0, B * chunks, 1,
-                         [&](int64_t begin, int64_t end) { backward_chunks<false>(j, SS, begin, end); });
-      });
-    });
-  }
-  std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);
-  return {grad_u, grad_w, g[0], g[1], g[2]};
+  const FkaconvArgs a = fkaconv_stats_backward_args(grad_mean, grad_m2, mean, u, w, idx, fc1, norm1, fc2,
+                                                    c10::DeviceType::CPU, check_cpu_limits);
+  return a.stats_backward_result(run_backward<false>(a));
 }
 
 at::Tensor fkaconv_aggregate_cpu(const at::Tensor& x, const at::Tensor& u, const at::Tensor& w, const at::Tensor& idx,
                                  const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
                                  const at::Tensor& norm2, const at::Tensor& fc3) {
-  constexpr const char* op = "fkaconv_aggregate";
-  check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
-  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
-  check_cpu_kernel_size(op, fc1.size(0));
-  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
-  const int64_t N = x.size(1), Cin = x.size(2);
-  check_fkaconv_idx_values_cpu(op, idx, N);
-  at::Tensor out = at::zeros({B, M, S, Cin}, u.options());
-  if (B * M == 0 || K == 0 || Cin == 0) return out;
-  const Inputs in(&x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
-  AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_cpu", [&] {
-    Job<scalar_t> j = in.job<scalar_t>();
-    j.out_F = out.data_ptr<scalar_t>();
-    dispatch_kernel_size(S, [&](auto SS) {
-      at::parallel_for(0, B * M, kRowGrain, [&](int64_t begin, int64_t end) { aggregate_rows(j, SS, begin, end); });
-    });
-  });
-  return out;
+  const FkaconvArgs a =
+      fkaconv_aggregate_args(x, u, w, idx, fc1, norm1, fc2, norm2, fc3, c10::DeviceType::CPU, check_cpu_limits);
+  if (!a.empty) run_forward<true>(a);
+  return a.out_F;
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>
 fkaconv_aggregate_backward_cpu(const at::Tensor& grad_F, const at::Tensor& x, const at::Tensor& u, const at::Tensor& w,
                                const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1,
                                const at::Tensor& fc2, const at::Tensor& norm2, const at::Tensor& fc3) {
-  constexpr const char* op = "_fkaconv_aggregate_backward";
-  check_fkaconv_inputs(op, &x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
-  TORCH_INTERNAL_ASSERT(u.device().is_cpu());
-  check_cpu_kernel_size(op, fc1.size(0));
-  const int64_t B = u.size(0), M = u.size(1), K = u.size(2), S = fc1.size(0);
-  const int64_t N = x.size(1), Cin = x.size(2);
-  check_fkaconv_like(op, "grad_F", grad_F, {B, M, S, Cin}, u);
-  check_fkaconv_idx_values_cpu(op, idx, N);
-  const FkaParamLayout L = fka_param_layout(S);
-  const int64_t chunks = (M + kRowsPerChunk - 1) / kRowsPerChunk;
-  at::Tensor grad_x = at::zeros_like(x, at::MemoryFormat::Contiguous);
-  at::Tensor grad_u = at::zeros_like(u, at::MemoryFormat::Contiguous);
-  at::Tensor grad_w = at::zeros_like(w, at::MemoryFormat::Contiguous);
-  at::Tensor partial = at::zeros({B, chunks, L.size}, u.options());
-  if (B * M > 0 && K > 0) {
-    const Inputs in(&x, u, w, idx, fc1, norm1, fc2, &norm2, &fc3);
-    const at::Tensor gF = grad_F.contiguous();
-    // The alignment weights A of every entry, for the grad_x pass (S values per entry; the gathered
-    // features and the other intermediates are never stored).
-    at::Tensor align = at::empty({B, M, K, S}, u.options());
-    AT_DISPATCH_FLOATING_TYPES(u.scalar_type(), "pointfusion::fkaconv_aggregate_backward_cpu", [&] {
-      Job<scalar_t> j = in.job<scalar_t>();
-      j.grad_F = gF.data_ptr<scalar_t>();
-      j.grad_x = grad_x.data_ptr<scalar_t>();
-      j.grad_u = grad_u.data_ptr<scalar_t>();
-      j.grad_w = grad_w.data_ptr<scalar_t>();
-      j.partial = partial.data_ptr<scalar_t>();
-      j.align = align.data_ptr<scalar_t>();
-      dispatch_kernel_size(S, [&](auto SS) {
-        at::parallel_for(0, B * chunks, 1,
-                         [&](int64_t begin, int64_t end) { backward_chunks<true>(j, SS, begin, end); });
-      });
-      const int64_t cblocks = (Cin + kChannelBlock - 1) / kChannelBlock;
-      at::parallel_for(0, B * cblocks, 1, [&](int64_t begin, int64_t end) { grad_x_tasks(j, begin, end); });
-    });
-  }
-  std::vector<at::Tensor> g = fkaconv_reduce_partials(partial, B, S);
-  return {grad_x, grad_u, grad_w, g[0], g[1], g[2], g[3], g[4]};
+  const FkaconvArgs a = fkaconv_aggregate_backward_args(grad_F, x, u, w, idx, fc1, norm1, fc2, norm2, fc3,
+                                                        c10::DeviceType::CPU, check_cpu_limits);
+  return a.aggregate_backward_result(run_backward<true>(a));
 }
 
 TORCH_LIBRARY_IMPL(pointfusion, CPU, m) {

@@ -116,7 +116,7 @@ __device__ Workspace<T> make_workspace(unsigned char* smem, int warp, int64_t K,
 
 // Copies the block's weights (fc*t always, fc* when given) and sample b's norm blocks into shared memory.
 template <typename T>
-__device__ void load_weights(const FkaArgs<T>& a, unsigned char* smem, int64_t b) {
+__device__ void load_weights(const FkaKernelArgs<T>& a, unsigned char* smem, int64_t b) {
   T* wts = reinterpret_cast<T*>(smem);
   const T* src[8] = {a.fc1t,
                      a.fc2t,
@@ -147,7 +147,7 @@ __device__ __forceinline__ T h2_of(const Workspace<T>& ws, int64_t k, int s) {
 // Loads row `row`'s entries into the workspace (invalid entries: u = 0, w = 0) and returns its number of
 // valid entries (the same value on every lane).
 template <typename T>
-__device__ int load_row(const FkaArgs<T>& a, const Workspace<T>& ws, int64_t row, int lane) {
+__device__ int load_row(const FkaKernelArgs<T>& a, const Workspace<T>& ws, int64_t row, int lane) {
   const int64_t K = a.K;
   int count = 0;
   for (int64_t k = lane; k < K; k += 32) {
@@ -201,7 +201,7 @@ __device__ void pool_const_row(const T* fct, const T* g, T* c, int lane) {
 // The forward of one row up to z2 (stats) or up to A (aggregate); tiles H1, Z2 (and, aggregate, A in `a_tile`
 // and Z3 in `z3_tile` when given), pools g1/am1, c2 (and g2/am2, c3).
 template <typename T>
-__device__ void forward_row(const FkaArgs<T>& a, const Workspace<T>& ws, int lane, bool aggregate, T* a_tile,
+__device__ void forward_row(const FkaKernelArgs<T>& a, const Workspace<T>& ws, int lane, bool aggregate, T* a_tile,
                             T* z3_tile, T* align_row) {
   const int64_t K = a.K;
   for (int64_t k = lane; k < K; k += 32) {
@@ -241,7 +241,7 @@ __device__ void forward_row(const FkaArgs<T>& a, const Workspace<T>& ws, int lan
 
 // Forward kernels: the stats op (per-row mean and m2 of z2) and the aggregate op (F = X^T A).
 template <typename T, bool kAggregate>
-__global__ void fkaconv_forward_kernel(FkaArgs<T> a, int rows_per_block) {
+__global__ void fkaconv_forward_kernel(FkaKernelArgs<T> a, int rows_per_block) {
   extern __shared__ __align__(16) unsigned char smem[];
   const int lane = threadIdx.x % 32, warp = threadIdx.x / 32, warps = blockDim.x / 32;
   const int64_t b = blockIdx.y, K = a.K, M = a.M, Cin = a.Cin, N = a.N;
@@ -341,6 +341,27 @@ __device__ void pool_gradient(const Workspace<T>& ws, int64_t K, int lane, const
   __syncwarp();
 }
 
+// The input gradient of entry k of a pooled layer from its pre-activation gradient gz = TA: gh[j] = sum_s
+// fc[s, j] gz[k, s] (fc's first S columns), plus the pool gradient gg[j] * w_k for every channel j whose max-pool
+// picked k (am[j] == k). Returns grad w_k: gw[k] plus gg[j] * h(k, j) over those channels.
+template <typename T, typename H>
+__device__ __forceinline__ T pooled_input_grad(const Workspace<T>& ws, const T* fc, const int* am, int64_t k, H h,
+                                               T (&gh)[S]) {
+  #pragma unroll
+  for (int s = 0; s < S; ++s) gh[s] = T(0);
+  fka_linear_t_acc(SI{}, SI{}, fc, 2 * S, 0, &ws.TA[k * S], gh);
+  const T wk = ws.ent[4 * k + 3];
+  T gwk = ws.gw[k];
+  #pragma unroll
+  for (int j = 0; j < S; ++j) {
+    if (am[j] == k) {
+      gh[j] += ws.gg[j] * wk;
+      gwk += ws.gg[j] * h(k, j);
+    }
+  }
+  return gwk;
+}
+
 // Norm gradients of one row from TB (grad of the pre-activation) and the pre-norm values z(k, s): lanes s < S.
 template <typename T, typename Z>
 __device__ void acc_norm(const Workspace<T>& ws, int64_t K, int lane, const T* norm, Z z, T* acc) {
@@ -361,7 +382,7 @@ __device__ void acc_norm(const Workspace<T>& ws, int64_t K, int lane, const T* n
 
 // Backward kernels of the stats op and of the aggregate op.
 template <typename T, bool kAggregate>
-__global__ void fkaconv_backward_kernel(FkaArgs<T> a, int rows_per_block) {
+__global__ void fkaconv_backward_kernel(FkaKernelArgs<T> a, int rows_per_block) {
   extern __shared__ __align__(16) unsigned char smem[];
   const int lane = threadIdx.x % 32, warp = threadIdx.x / 32, warps = blockDim.x / 32;
   const int64_t b = blockIdx.y, K = a.K, M = a.M, Cin = a.Cin, N = a.N;
@@ -422,23 +443,12 @@ __global__ void fkaconv_backward_kernel(FkaArgs<T> a, int rows_per_block) {
       }
       __syncwarp();
       // Layer 3 (pooled on layer 2): weight gradient, pool gradient gg, then grad h2 and through norm 2.
+      const auto h2_at = [&](int64_t k, int j) { return h2_of(ws, k, j); };
       pool_gradient(ws, K, lane, ws.TA, ws.fc3);
-      acc_pooled_layer(ws, K, lane, ws.TA, [&](int64_t k, int j) { return h2_of(ws, k, j); }, ws.g2, ws.pacc + L.fc3);
+      acc_pooled_layer(ws, K, lane, ws.TA, h2_at, ws.g2, ws.pacc + L.fc3);
       for (int64_t k = lane; k < K; k += 32) {
         T gh2[S], z2[S];
-        #pragma unroll
-        for (int s = 0; s < S; ++s) gh2[s] = T(0);
-        fka_linear_t_acc(SI{}, SI{}, ws.fc3, 2 * S, 0, &ws.TA[k * S], gh2);
-        const T wk = ws.ent[4 * k + 3];
-        T gwk = ws.gw[k];
-        #pragma unroll
-        for (int j = 0; j < S; ++j) {
-          if (ws.am2[j] == k) {
-            gh2[j] += ws.gg[j] * wk;
-            gwk += ws.gg[j] * h2_of(ws, k, j);
-          }
-        }
-        ws.gw[k] = gwk;
+        ws.gw[k] = pooled_input_grad(ws, ws.fc3, ws.am2, k, h2_at, gh2);
         #pragma unroll
         for (int s = 0; s < S; ++s) z2[s] = ws.Z2[k * S + s];
         fka_norm_relu_backward(SI{}, n2, z2, gh2, &ws.TB[k * S]);
@@ -461,22 +471,12 @@ __global__ void fkaconv_backward_kernel(FkaArgs<T> a, int rows_per_block) {
     }
 
     // Layer 2 (pooled on layer 1) from TA = grad z2, then layer 1.
+    const auto h1_at = [&](int64_t k, int j) { return ws.H1[k * S + j]; };
     pool_gradient(ws, K, lane, ws.TA, ws.fc2);
-    acc_pooled_layer(ws, K, lane, ws.TA, [&](int64_t k, int j) { return ws.H1[k * S + j]; }, ws.g1, ws.pacc + L.fc2);
+    acc_pooled_layer(ws, K, lane, ws.TA, h1_at, ws.g1, ws.pacc + L.fc2);
     for (int64_t k = lane; k < K; k += 32) {
       T gh1[S], z1[S], h1[S], gz1[S];
-      #pragma unroll
-      for (int s = 0; s < S; ++s) gh1[s] = T(0);
-      fka_linear_t_acc(SI{}, SI{}, ws.fc2, 2 * S, 0, &ws.TA[k * S], gh1);
-      const T wk = ws.ent[4 * k + 3];
-      T gwk = ws.gw[k];
-      #pragma unroll
-      for (int j = 0; j < S; ++j) {
-        if (ws.am1[j] == k) {
-          gh1[j] += ws.gg[j] * wk;
-          gwk += ws.gg[j] * ws.H1[k * S + j];
-        }
-      }
+      const T gwk = pooled_input_grad(ws, ws.fc2, ws.am1, k, h1_at, gh1);
       fka_layer1(SI{}, ws.fc1t, n1, &ws.ent[4 * k], z1, h1);
       fka_norm_relu_backward(SI{}, n1, z1, gh1, &ws.TB[k * S]);
       #pragma unroll
@@ -547,7 +547,7 @@ int warps_for(int64_t K, bool backward, bool aggregate, int64_t max_smem_bytes) 
 }
 
 template <typename T, typename Kernel>
-cudaError_t launch_rows(Kernel kernel, const FkaArgs<T>& a, bool backward, bool aggregate, int64_t rows_per_block,
+cudaError_t launch_rows(Kernel kernel, const FkaKernelArgs<T>& a, bool backward, bool aggregate, int64_t rows_per_block,
                         int64_t max_smem_bytes, cudaStream_t stream) {
   if (a.B * a.M == 0 || a.K == 0) return cudaSuccess;
   const int warps = int(rows_per_block / kRowsPerWarp);
@@ -573,19 +573,17 @@ int64_t fkaconv_rows_per_block(int64_t K, bool backward, bool aggregate, int64_t
 }
 
 template <typename T>
-cudaError_t fkaconv_forward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block, int64_t max_smem_bytes,
-                                   cudaStream_t stream) {
-  return aggregate
-             ? launch_rows(fkaconv_forward_kernel<T, true>, a, false, true, rows_per_block, max_smem_bytes, stream)
-             : launch_rows(fkaconv_forward_kernel<T, false>, a, false, false, rows_per_block, max_smem_bytes, stream);
+cudaError_t fkaconv_forward_launch(const FkaKernelArgs<T>& a, bool aggregate, int64_t rows_per_block,
+                                   int64_t max_smem_bytes, cudaStream_t stream) {
+  const auto kernel = aggregate ? fkaconv_forward_kernel<T, true> : fkaconv_forward_kernel<T, false>;
+  return launch_rows(kernel, a, false, aggregate, rows_per_block, max_smem_bytes, stream);
 }
 
 template <typename T>
-cudaError_t fkaconv_backward_launch(const FkaArgs<T>& a, bool aggregate, int64_t rows_per_block, int64_t max_smem_bytes,
-                                    cudaStream_t stream) {
-  return aggregate
-             ? launch_rows(fkaconv_backward_kernel<T, true>, a, true, true, rows_per_block, max_smem_bytes, stream)
-             : launch_rows(fkaconv_backward_kernel<T, false>, a, true, false, rows_per_block, max_smem_bytes, stream);
+cudaError_t fkaconv_backward_launch(const FkaKernelArgs<T>& a, bool aggregate, int64_t rows_per_block,
+                                    int64_t max_smem_bytes, cudaStream_t stream) {
+  const auto kernel = aggregate ? fkaconv_backward_kernel<T, true> : fkaconv_backward_kernel<T, false>;
+  return launch_rows(kernel, a, true, aggregate, rows_per_block, max_smem_bytes, stream);
 }
 
 template <typename T>
@@ -601,8 +599,8 @@ cudaError_t fkaconv_grad_x_launch(const T* align, const T* grad_F, const int64_t
 
 #define PF_INSTANTIATE(T)                                                                                             \
   template int64_t fkaconv_rows_per_block<T>(int64_t, bool, bool, int64_t);                                           \
-  template cudaError_t fkaconv_forward_launch<T>(const FkaArgs<T>&, bool, int64_t, int64_t, cudaStream_t);            \
-  template cudaError_t fkaconv_backward_launch<T>(const FkaArgs<T>&, bool, int64_t, int64_t, cudaStream_t);           \
+  template cudaError_t fkaconv_forward_launch<T>(const FkaKernelArgs<T>&, bool, int64_t, int64_t, cudaStream_t);      \
+  template cudaError_t fkaconv_backward_launch<T>(const FkaKernelArgs<T>&, bool, int64_t, int64_t, cudaStream_t);     \
   template cudaError_t fkaconv_grad_x_launch<T>(const T*, const T*, const int64_t*, const int64_t*, int64_t, int64_t, \
                                                 int64_t, T*, cudaStream_t);
 PF_INSTANTIATE(float)

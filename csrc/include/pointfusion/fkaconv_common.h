@@ -174,6 +174,36 @@ PF_HOST_DEVICE inline void fka_norm_relu_backward(SI S_, const T* norm, const T*
   for (int s = 0; s < S; ++s) gp[s] = out[s];
 }
 
+// The tensors and sizes of one fkaconv kernel call as both backends' kernels read them (the CUDA kernels take it by
+// value; the CPU kernels' Job extends it); unused pointers are nullptr. fkaconv_args.h fills it from the call.
+template <typename T>
+struct FkaKernelArgs {
+  const T* x = nullptr;          // [B, N, Cin]                 aggregate ops
+  const T* u = nullptr;          // [B, M, K, 3]
+  const T* w = nullptr;          // [B, M, K]
+  const int64_t* idx = nullptr;  // [B, M, K], valid iff >= 0; x is read only for idx < N
+  const T* fc1 = nullptr;        // [S, 3]                      backward ops
+  const T* fc2 = nullptr;        // [S, 2S]                     backward ops
+  const T* fc3 = nullptr;        // [S, 2S]                     aggregate backward
+  const T* fc1t = nullptr;       // [3, S]   fc1 transposed
+  const T* fc2t = nullptr;       // [2S, S]  fc2 transposed
+  const T* fc3t = nullptr;       // [2S, S]  fc3 transposed     aggregate ops
+  const T* norm1 = nullptr;      // [B, 3, S]
+  const T* norm2 = nullptr;      // [B, 3, S]                   aggregate ops
+  const T* grad_F = nullptr;     // [B, M, S, Cin]              aggregate backward
+  const T* grad_mean = nullptr;  // [B, M, S]                   stats backward
+  const T* grad_m2 = nullptr;    // [B, M, S]                   stats backward
+  const T* mean = nullptr;       // [B, M, S] saved forward output, stats backward
+  T* out_F = nullptr;            // [B, M, S, Cin]              aggregate forward
+  T* out_mean = nullptr;         // [B, M, S]                   stats forward
+  T* out_m2 = nullptr;           // [B, M, S]                   stats forward
+  T* grad_u = nullptr;           // [B, M, K, 3]                backward ops
+  T* grad_w = nullptr;           // [B, M, K]                   backward ops
+  T* partial = nullptr;          // [B, blocks, P] parameter-gradient partials (FkaconvArgs::partials), backward ops
+  T* align = nullptr;            // [B, M, K, S] alignment weights A, written by the aggregate backward
+  int64_t B = 0, M = 0, K = 0, N = 0, Cin = 0;
+};
+
 // Layout of one row of parameter-gradient partials (P values): fc1 [S, 3] | fc2 [S, 2S] | fc3 [S, 2S] |
 // norm1 [3, S] | norm2 [3, S]. Each kernel writes one such row per chunk of rows of one sample; the glue sums
 // the chunks (deterministic, in ATen) and, for fc1-3, the samples.

@@ -5,7 +5,6 @@
 #include <ATen/core/Tensor.h>
 
 #include <tuple>
-#include <vector>
 
 #include "pointfusion/scatter_common.h"
 
@@ -198,14 +197,8 @@ std::tuple<at::Tensor, at::Tensor> densify_cuda(const at::Tensor& uv, const at::
 void check_fkaconv_inputs(const char* op, const at::Tensor* x, const at::Tensor& u, const at::Tensor& w,
                           const at::Tensor& idx, const at::Tensor& fc1, const at::Tensor& norm1, const at::Tensor& fc2,
                           const at::Tensor* norm2, const at::Tensor* fc3);
-// Shape/dtype/device check of a gradient or saved tensor against the expected sizes.
-void check_fkaconv_like(const char* op, const char* name, const at::Tensor& t, at::IntArrayRef sizes,
-                        const at::Tensor& u);
-// CPU value check of idx: entries in [-1, N) (N < 0: only the lower bound).
-void check_fkaconv_idx_values_cpu(const char* op, const at::Tensor& idx, int64_t N);
-// Sums the backward kernels' parameter-gradient partials [B, chunks, P] (layout fka_param_layout) in ATen:
-// returns the gradients of (fc1 [S, 3], norm1 [B, 3, S], fc2 [S, 2S], norm2 [B, 3, S], fc3 [S, 2S]).
-std::vector<at::Tensor> fkaconv_reduce_partials(const at::Tensor& partial, int64_t B, int64_t S);
+// The rest of the preparation both backends share (the saved and gradient tensors' checks, the CPU idx values,
+// contiguous inputs, outputs, the partials' reduction): fkaconv_args.h.
 
 // Per-row statistics of the layer-2 pre-activations z2 over the valid entries of each row.
 // Returns (mean, m2), both [B, M, S]: the mean and the sum of squared deviations from it (Chan's partials;
