@@ -15,9 +15,6 @@ RGB + depth PNGs + intrinsics, e.g. the real frames of docs/data.md), ``nyu:PATH
 dense ground truth: 20% of the projected scan held out as ground truth, :class:`KittiLidarHoldout`).
 Outputs: ``results.json``, ``results.md`` (RMSE and delta1 tables) and ``rmse_vs_points.png`` (RMSE vs points,
 one curve per method, as the paper's Fig. 7c; needs matplotlib, skipped with a message without it).
-
-Length: :func:`evaluate` (~90 lines) is one sweep loop (frame x pattern x count x method) with its set-up and
-summary; the per-method bodies are a few lines each, so splitting it would only move the loop variables around.
 """
 from __future__ import annotations
 
@@ -260,11 +257,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
                 uvz = _uvz(pts, K)
                 for b in baselines:
                     t0 = time.perf_counter()
-                    # IP-Basic's inversion offset must exceed every sample: its 100 m default (KITTI) is too
-                    # small for the deepest synthetic street scenes
-                    kw = ({"max_depth": max(100.0, 1.25 * float(uvz[:, 2].max()))}
-                          if b == "ipbasic" and len(uvz) else {})
-                    dense = BASELINES[b](uvz, shape=(H, W), **kw) if len(uvz) else None
+                    dense = _run_baseline(b, BASELINES[b], uvz, (H, W))
                     seconds[b] += time.perf_counter() - t0
                     if dense is None:
                         n_na[pattern][b][n] += 1
@@ -273,20 +266,37 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
                                                   gt[None])
         if progress:
             print(f"pointfusion eval: frame {i + 1}/{len(frames)} {frame.get('name', '')}", file=sys.stderr)
+    return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
+            "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
+            "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": _summary(acc, n_na),
+            "max_side": max_side, "model_side": working_side(model, max_side) if model is not None else None}
+
+
+def _run_baseline(name: str, fill, uvz: np.ndarray, shape) -> Optional[np.ndarray]:
+    """Baseline ``name`` (its function ``fill``, from :data:`pointfusion.baselines.BASELINES`) on the (u, v, depth)
+    rows ``uvz``; None when it has no answer (no point)."""
+    if not len(uvz):
+        return None
+    # IP-Basic's inversion offset must exceed every sample: its 100 m default (KITTI) is too small for the deepest
+    # synthetic street scenes
+    kw = {"max_depth": max(100.0, 1.25 * float(uvz[:, 2].max()))} if name == "ipbasic" else {}
+    return fill(uvz, shape=shape, **kw)
+
+
+def _summary(acc: dict, n_na: dict) -> Dict[str, dict]:
+    """``metrics[pattern][method][str(count)]`` of :func:`evaluate` from its accumulators (``acc``) and its counts
+    of frames without an answer (``n_na``), both ``[pattern][method][count]``."""
     metrics: Dict[str, dict] = {}
-    for p in patterns:
+    for p, per_method in acc.items():
         metrics[p] = {}
-        for m in methods:
+        for m, per_count in per_method.items():
             metrics[p][m] = {}
-            for n in counts:
-                r = acc[p][m][n].mean_over_images()
+            for n, a in per_count.items():
+                r = a.mean_over_images()
                 vals = {k: (None if r["n_images"] == 0 or not math.isfinite(r[k]) else float(r[k]))
                         for k in _SUMMARY}
                 metrics[p][m][str(n)] = dict(vals, n_images=r["n_images"], n_na=n_na[p][m][n])
-    return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
-            "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
-            "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": metrics,
-            "max_side": max_side, "model_side": working_side(model, max_side) if model is not None else None}
+    return metrics
 
 
 def _fmt(v: Optional[float], digits: int) -> str:

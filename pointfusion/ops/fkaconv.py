@@ -25,8 +25,8 @@ the dtype of ``x``.
 Determinism: every kernel, forward and backward, CPU and CUDA, is free of floating-point atomics; the
 reductions run in a fixed order (per-chunk partials summed by ATen), so results are reproducible run to run.
 
-Length: :func:`fkaconv` (~130 lines) is kept whole on purpose: it is the decomposition above, steps 1-6 in
-order, and each step's tensors feed the next; split, the steps would pass a dozen tensors between helpers.
+:func:`fkaconv` runs the steps in order: ``_entries`` (1), ``_norm1`` (2), ``_norm2`` (3), the aggregate op (4)
+and ``_mix`` (5).
 """
 from __future__ import annotations
 
@@ -163,18 +163,15 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
         return ref(x, pos, support, idx, weights, lengths=lengths, support_lengths=support_lengths,
                    training=training, momentum=momentum, eps=eps)
     _check_args(x, pos, support, idx, weights, lengths, support_lengths)
-    B, Cin, N = x.shape
-    M, K = idx.shape[1], idx.shape[2]
+    N, M, K = x.shape[2], idx.shape[1], idx.shape[2]
     _check_values(idx, N, lengths, support_lengths, M)
     cdt, dev = pos.dtype, pos.device
     out_dtype = x.dtype
     if N == 0:  # no input point: one invalid point keeps the gathers in range
         x = torch.nn.functional.pad(x, (0, 1))
         pos = torch.nn.functional.pad(pos, (0, 1), value=float("nan"))
-        N = 1
     if K == 0:  # no neighbour slot: one missing neighbour keeps the max over K defined
         idx = torch.nn.functional.pad(idx, (0, 1), value=-1)
-        K = 1
 
     with torch.autocast(dev.type, enabled=False):
         wd = {k: _as_dtype(weights[k], cdt) for k in _WEIGHT_KEYS}
@@ -182,80 +179,108 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
         S = fc1.shape[0]
         fc2 = wd["fc2"].reshape(S, 2 * S)
         fc3 = wd["fc3"].reshape(S, 2 * S)
-
-        # 1. validity, centred coordinates, distances, radius, distance weights. Validity travels with the
-        # coordinates: the gather table is pos with one NaN column (index N) appended and padded points set to
-        # NaN, missing / out-of-range indices are sent to column N, so an entry names a valid point exactly when
-        # its gathered coordinates are finite (valid points are finite by definition).
-        table = torch.nn.functional.pad(pos, (0, 1), value=float("nan"))  # [B, 3, N + 1]
-        if lengths is not None:
-            table = torch.where(torch.arange(N + 1, device=dev) < lengths[:, None, None], table, float("nan"))
-        if support is pos and support_lengths is lengths:  # the module's default: support = pos
-            support_ok = _all_finite(table[:, :, :M], 1)  # [B, M]
-        else:
-            support_ok = _all_finite(support, 1)
-            if support_lengths is not None:
-                support_ok = support_ok & (torch.arange(M, device=dev) < support_lengths[:, None])
-        idx_e = idx.clamp(-1, N).remainder(N + 1)  # [B, M, K] in [0, N]; -1 and out of range -> N
-        nbr = torch.gather(table.transpose(1, 2), 1, idx_e.reshape(B, M * K, 1).expand(B, M * K, 3))
-        nbr = nbr.reshape(B, M, K, 3)
-        entry_ok = _all_finite(nbr, 3) & support_ok[:, :, None]  # [B, M, K]
-        idx_c = torch.where(entry_ok, idx_e, -1)
-        n_valid = entry_ok.sum(2)  # [B, M]
-        row_ok = n_valid > 0
-        nv = n_valid.to(cdt)
-
-        q = torch.where(entry_ok[..., None], nbr - support.transpose(1, 2)[:, :, None, :], 0.0)  # 0 where invalid
-        r = torch.linalg.vector_norm(q.detach(), dim=3)  # [B, M, K]; detached as in LightConvPoint; 0 where invalid
-
-        stored_radius = weights["norm_radius"]
         radius = wd["norm_radius"].detach().reshape(())
-        if training:
-            r_max = r.amax(2)  # r >= 0 and 0 at invalid entries: rows with a valid entry keep their max, others 0
-            n_rows = row_ok.sum()
-            mean_r = r_max.sum() / n_rows.clamp_min(1)
-            radius = torch.where(n_rows > 0, radius * (1 - momentum) + mean_r * momentum, radius)
-        u = q / radius  # [B, M, K, 3], 0 at invalid entries
-
-        # sigmoid(-alpha r + beta) written as beta - alpha r (bitwise the same), renormalised to sum to n_valid;
-        # where every weight of a row is 0 any positive denominator gives 0, so (S_n == 0) needs no term
-        w = torch.where(entry_ok, torch.sigmoid(wd["beta"].reshape(()) - wd["alpha"].reshape(()) * r), 0.0)
-        w = w / (w.sum(2, keepdim=True) + 1e-6) * nv[..., None]  # [B, M, K], 0 where invalid
-
-        # 2. InstanceNorm 1 from the moments of u (z1 = fc1 u is linear); u is 0 at invalid entries.
+        u, w, idx_c, entry_ok, nv, row_ok, radius = _entries(pos, support, idx, lengths, support_lengths,
+                                                             wd["alpha"], wd["beta"], radius, training, momentum)
         count = nv.sum(1).clamp_min(1)  # [B], valid entries per sample
-        mean_u = u.sum((1, 2)) / count[:, None]  # [B, 3]
-        centred = ((u - mean_u[:, None, None]) * entry_ok[..., None]).reshape(B, M * K, 3)
-        cov = torch.bmm(centred.transpose(1, 2), centred) / count[:, None, None]  # [B, 3, 3]
-        mean1 = mean_u @ fc1.t()  # [B, S]
-        var1 = ((cov @ fc1.t()) * fc1.t()).sum(1).clamp_min(0)  # diag(fc1 cov fc1^T), [B, S]
-        norm1 = torch.stack([mean1, wd["bn1_weight"] / torch.sqrt(var1 + eps), wd["bn1_bias"].expand(B, S)], 1)
-
-        # 3. InstanceNorm 2 from the per-row partials (Chan's parallel combination).
-        row_mean, row_m2 = call_op(torch.ops.pointfusion.fkaconv_stats.default, u, w, idx_c, fc1, norm1, fc2)
-        n_row = nv[..., None]  # [B, M, 1]
-        n_tot = count[:, None]  # [B, 1]
-        mean2 = (n_row * row_mean).sum(1) / n_tot  # [B, S]
-        var2 = (row_m2.sum(1) + (n_row * (row_mean - mean2[:, None]).square()).sum(1)) / n_tot
-        norm2 = torch.stack([mean2, wd["bn2_weight"] / torch.sqrt(var2 + eps), wd["bn2_bias"].expand(B, S)], 1)
+        norm1 = _norm1(u, entry_ok, count, fc1, wd["bn1_weight"], wd["bn1_bias"], eps)
+        norm2 = _norm2(u, w, idx_c, fc1, norm1, fc2, nv, count, wd["bn2_weight"], wd["bn2_bias"], eps)
 
         # 4. alignment MLP + aggregation, x points-major (one copy for the layout and the dtype together).
         x_t = x.transpose(1, 2).to(cdt, memory_format=torch.contiguous_format)  # [B, N, Cin]
         feat = call_op(torch.ops.pointfusion.fkaconv_aggregate.default, x_t, u, w, idx_c, fc1, norm1, fc2, norm2,
                        fc3)
 
-    # 5. the mixing GEMM, out[b] = W' F[b]^T with W' [Cout, S * Cin] (follows autocast).
-    cv = wd["cv_weight"]
-    cout = cv.shape[0]
-    w_mix = cv.reshape(cout, Cin, S).transpose(1, 2).reshape(cout, S * Cin)
-    out = torch.matmul(w_mix, feat.reshape(B, M, S * Cin).transpose(1, 2))  # [B, Cout, M]
-    if wd["cv_bias"] is not None:
-        out = out + _as_dtype(wd["cv_bias"], out.dtype)[:, None]
-    out = torch.where(row_ok[:, None], out, 0.0)
+    out = _mix(feat, wd["cv_weight"], wd["cv_bias"], row_ok)
     if out.dtype != out_dtype and not torch.is_autocast_enabled(dev.type):
         out = out.to(out_dtype)
+    stored_radius = weights["norm_radius"]
     new_radius = radius.detach().reshape(stored_radius.shape)
     return out, _as_dtype(new_radius, stored_radius.dtype)
+
+
+def _entries(pos, support, idx, lengths, support_lengths, alpha, beta, radius, training: bool, momentum: float):
+    """Step 1: validity, centred coordinates, distances, running radius, distance weights.
+
+    Validity travels with the coordinates: the gather table is pos with one NaN column (index N) appended and
+    padded points set to NaN, missing / out-of-range indices are sent to column N, so an entry names a valid point
+    exactly when its gathered coordinates are finite (valid points are finite by definition).
+
+    Returns:
+        (u [B, M, K, 3] (q / radius, 0 at invalid entries), w [B, M, K] (0 at invalid entries), idx_c [B, M, K]
+        (-1 at invalid entries), entry_ok [B, M, K] bool, nv [B, M] valid entries per row in the dtype of pos,
+        row_ok [B, M] (rows with a valid entry), radius (updated in training)).
+    """
+    B, _, N = pos.shape
+    M, K = idx.shape[1], idx.shape[2]
+    dev = pos.device
+    table = torch.nn.functional.pad(pos, (0, 1), value=float("nan"))  # [B, 3, N + 1]
+    if lengths is not None:
+        table = torch.where(torch.arange(N + 1, device=dev) < lengths[:, None, None], table, float("nan"))
+    if support is pos and support_lengths is lengths:  # the module's default: support = pos
+        support_ok = _all_finite(table[:, :, :M], 1)  # [B, M]
+    else:
+        support_ok = _all_finite(support, 1)
+        if support_lengths is not None:
+            support_ok = support_ok & (torch.arange(M, device=dev) < support_lengths[:, None])
+    idx_e = idx.clamp(-1, N).remainder(N + 1)  # [B, M, K] in [0, N]; -1 and out of range -> N
+    nbr = torch.gather(table.transpose(1, 2), 1, idx_e.reshape(B, M * K, 1).expand(B, M * K, 3))
+    nbr = nbr.reshape(B, M, K, 3)
+    entry_ok = _all_finite(nbr, 3) & support_ok[:, :, None]  # [B, M, K]
+    idx_c = torch.where(entry_ok, idx_e, -1)
+    n_valid = entry_ok.sum(2)  # [B, M]
+    row_ok = n_valid > 0
+    nv = n_valid.to(pos.dtype)
+
+    q = torch.where(entry_ok[..., None], nbr - support.transpose(1, 2)[:, :, None, :], 0.0)  # 0 where invalid
+    r = torch.linalg.vector_norm(q.detach(), dim=3)  # [B, M, K]; detached as in LightConvPoint; 0 where invalid
+    if training:
+        r_max = r.amax(2)  # r >= 0 and 0 at invalid entries: rows with a valid entry keep their max, others 0
+        n_rows = row_ok.sum()
+        mean_r = r_max.sum() / n_rows.clamp_min(1)
+        radius = torch.where(n_rows > 0, radius * (1 - momentum) + mean_r * momentum, radius)
+    u = q / radius  # [B, M, K, 3], 0 at invalid entries
+
+    # sigmoid(-alpha r + beta) written as beta - alpha r (bitwise the same), renormalised to sum to n_valid;
+    # where every weight of a row is 0 any positive denominator gives 0, so (S_n == 0) needs no term
+    w = torch.where(entry_ok, torch.sigmoid(beta.reshape(()) - alpha.reshape(()) * r), 0.0)
+    w = w / (w.sum(2, keepdim=True) + 1e-6) * nv[..., None]  # [B, M, K], 0 where invalid
+    return u, w, idx_c, entry_ok, nv, row_ok, radius
+
+
+def _norm1(u, entry_ok, count, fc1, weight, bias, eps: float) -> Tensor:
+    """Step 2: the InstanceNorm 1 block [B, 3, S] = (mean, scale, shift) from the moments of u (z1 = fc1 u is
+    linear); u is 0 at invalid entries, count [B] the valid entries per sample (>= 1)."""
+    B, M, K, _ = u.shape
+    mean_u = u.sum((1, 2)) / count[:, None]  # [B, 3]
+    centred = ((u - mean_u[:, None, None]) * entry_ok[..., None]).reshape(B, M * K, 3)
+    cov = torch.bmm(centred.transpose(1, 2), centred) / count[:, None, None]  # [B, 3, 3]
+    mean1 = mean_u @ fc1.t()  # [B, S]
+    var1 = ((cov @ fc1.t()) * fc1.t()).sum(1).clamp_min(0)  # diag(fc1 cov fc1^T), [B, S]
+    return torch.stack([mean1, weight / torch.sqrt(var1 + eps), bias.expand(B, fc1.shape[0])], 1)
+
+
+def _norm2(u, w, idx_c, fc1, norm1, fc2, nv, count, weight, bias, eps: float) -> Tensor:
+    """Step 3: the InstanceNorm 2 block [B, 3, S] from the per-row partials of ``fkaconv_stats`` (Chan's parallel
+    combination); nv [B, M] valid entries per row, count [B] per sample."""
+    row_mean, row_m2 = call_op(torch.ops.pointfusion.fkaconv_stats.default, u, w, idx_c, fc1, norm1, fc2)
+    n_row = nv[..., None]  # [B, M, 1]
+    n_tot = count[:, None]  # [B, 1]
+    mean2 = (n_row * row_mean).sum(1) / n_tot  # [B, S]
+    var2 = (row_m2.sum(1) + (n_row * (row_mean - mean2[:, None]).square()).sum(1)) / n_tot
+    return torch.stack([mean2, weight / torch.sqrt(var2 + eps), bias.expand(u.shape[0], fc1.shape[0])], 1)
+
+
+def _mix(feat: Tensor, cv_weight: Tensor, cv_bias: Optional[Tensor], row_ok: Tensor) -> Tensor:
+    """Step 5: the mixing GEMM out[b] = W' F[b]^T with W' [Cout, S * Cin] (follows autocast), the bias, and 0 for
+    the support points without a valid neighbour. feat [B, M, S, Cin], row_ok [B, M]; returns [B, Cout, M]."""
+    B, M, S, Cin = feat.shape
+    cout = cv_weight.shape[0]
+    w_mix = cv_weight.reshape(cout, Cin, S).transpose(1, 2).reshape(cout, S * Cin)
+    out = torch.matmul(w_mix, feat.reshape(B, M, S * Cin).transpose(1, 2))  # [B, Cout, M]
+    if cv_bias is not None:
+        out = out + _as_dtype(cv_bias, out.dtype)[:, None]
+    return torch.where(row_ok[:, None], out, 0.0)
 
 
 def _all_finite(t: Tensor, dim: int) -> Tensor:

@@ -3,8 +3,8 @@
 With every point and entry valid it equals :class:`pointfusion.reference.LCPFKAConv` on the gathered inputs
 (docs/fkaconv.md: the maths and the masking semantics). Letters as in :mod:`pointfusion.reference.lightconvpoint`.
 
-Length: :func:`fkaconv` (~140 lines) is kept whole on purpose: an oracle reads best as one straight-line
-definition, in the order of docs/fkaconv.md.
+:func:`fkaconv` is one straight-line definition in the order of docs/fkaconv.md (an oracle reads best that way);
+its argument checks and the reshaping of the weights are ``_checked_weights``.
 """
 from __future__ import annotations
 
@@ -49,6 +49,43 @@ def _max_k(h, w):
     (not ``amax``) routes the gradient to one argmax, like LightConvPoint.
     """
     return torch.max(h * w, dim=3, keepdim=True)[0].expand_as(h)
+
+
+def _checked_weights(op, x, pos, support, idx, weights):
+    """The argument checks of :func:`fkaconv` (ValueError), then its layer weights as matrices.
+
+    Returns:
+        (fc1 [S, D], fc2 [S, 2S], fc3 [S, 2S], cv_weight [Cout, Cin, S]); Conv2d shapes are flattened.
+    """
+    if x.dim() != 3 or pos.dim() != 3 or support.dim() != 3 or idx.dim() != 3:
+        raise ValueError(f"{op}: x, pos, support, idx must be 3-D, got {tuple(x.shape)}, "
+                         f"{tuple(pos.shape)}, {tuple(support.shape)}, {tuple(idx.shape)}")
+    B, Cin, N = x.shape
+    D = pos.shape[1]
+    M = idx.shape[1]
+    if pos.shape != (B, D, N) or support.shape != (B, D, M) or idx.shape[0] != B:
+        raise ValueError(f"{op}: expected pos [B, D, N] = [{B}, D, {N}], support [{B}, D, M] and idx "
+                         f"[{B}, M, K], got {tuple(pos.shape)}, {tuple(support.shape)}, "
+                         f"{tuple(idx.shape)}")
+    if idx.dtype != torch.int64:
+        raise ValueError(f"{op}: idx must be int64, got {idx.dtype}")
+    missing = [k for k in _WEIGHT_KEYS if k not in weights]
+    if missing:
+        raise ValueError(f"{op}: weights lacks {missing}")
+
+    fc1 = weights["fc1"].flatten(1)
+    S = fc1.shape[0]
+    fc2 = weights["fc2"].flatten(1)
+    fc3 = weights["fc3"].flatten(1)
+    cv_weight = weights["cv_weight"]
+    if cv_weight.dim() == 4:
+        cv_weight = cv_weight.squeeze(2)  # Conv2d layout [Cout, Cin, 1, S]
+    if fc1.shape != (S, D) or fc2.shape != (S, 2 * S) or fc3.shape != (S, 2 * S) \
+            or cv_weight.dim() != 3 or cv_weight.shape[1:] != (Cin, S):
+        raise ValueError(f"{op}: expected fc1 [S, {D}], fc2/fc3 [S, 2S], cv_weight [Cout, {Cin}, S], "
+                         f"got {tuple(fc1.shape)}, {tuple(fc2.shape)}, {tuple(fc3.shape)}, "
+                         f"{tuple(weights['cv_weight'].shape)}")
+    return fc1, fc2, fc3, cv_weight
 
 
 def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[str, Optional[Tensor]],
@@ -98,34 +135,9 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
         dtype of ``weights["norm_radius"]`` (equal to it in eval mode).
     """
     op = "fkaconv"
-    if x.dim() != 3 or pos.dim() != 3 or support.dim() != 3 or idx.dim() != 3:
-        raise ValueError(f"{op}: x, pos, support, idx must be 3-D, got {tuple(x.shape)}, "
-                         f"{tuple(pos.shape)}, {tuple(support.shape)}, {tuple(idx.shape)}")
-    B, Cin, N = x.shape
-    D = pos.shape[1]
+    fc1, fc2, fc3, cv_weight = _checked_weights(op, x, pos, support, idx, weights)
+    B, _, N = x.shape
     M, K = idx.shape[1:]
-    if pos.shape != (B, D, N) or support.shape != (B, D, M) or idx.shape[0] != B:
-        raise ValueError(f"{op}: expected pos [B, D, N] = [{B}, D, {N}], support [{B}, D, M] and idx "
-                         f"[{B}, M, K], got {tuple(pos.shape)}, {tuple(support.shape)}, "
-                         f"{tuple(idx.shape)}")
-    if idx.dtype != torch.int64:
-        raise ValueError(f"{op}: idx must be int64, got {idx.dtype}")
-    missing = [k for k in _WEIGHT_KEYS if k not in weights]
-    if missing:
-        raise ValueError(f"{op}: weights lacks {missing}")
-
-    fc1 = weights["fc1"].flatten(1)
-    S = fc1.shape[0]
-    fc2 = weights["fc2"].flatten(1)
-    fc3 = weights["fc3"].flatten(1)
-    cv_weight = weights["cv_weight"]
-    if cv_weight.dim() == 4:
-        cv_weight = cv_weight.squeeze(2)  # Conv2d layout [Cout, Cin, 1, S]
-    if fc1.shape != (S, D) or fc2.shape != (S, 2 * S) or fc3.shape != (S, 2 * S) \
-            or cv_weight.dim() != 3 or cv_weight.shape[1:] != (Cin, S):
-        raise ValueError(f"{op}: expected fc1 [S, {D}], fc2/fc3 [S, 2S], cv_weight [Cout, {Cin}, S], "
-                         f"got {tuple(fc1.shape)}, {tuple(fc2.shape)}, {tuple(fc3.shape)}, "
-                         f"{tuple(weights['cv_weight'].shape)}")
     alpha = weights["alpha"].reshape(())
     beta = weights["beta"].reshape(())
     stored_radius = weights["norm_radius"]
