@@ -34,8 +34,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["depth_loss", "gradient_loss", "normal_loss", "hu_loss", "log_l1_loss", "multiscale_loss",
-           "downsample_depth", "MultiScaleHuLoss", "DEFAULT_GAMMAS"]
+__all__ = ["depth_loss", "gradient_loss", "normal_loss", "hu_loss", "log_l1_loss", "scaled_l2_loss",
+           "multiscale_loss", "downsample_depth", "MultiScaleHuLoss", "DEFAULT_GAMMAS"]
 
 DEFAULT_GAMMAS = (1.0, 0.75, 0.5, 0.25, 0.125)
 """Per-scale weights of the paper, finest scale first."""
@@ -295,10 +295,37 @@ def log_l1_loss(pred: Tensor, gt: Tensor, mask: Optional[Tensor] = None) -> Tens
         return err.sum() / m.sum().clamp_min(1).to(err.dtype)
 
 
+def scaled_l2_loss(pred: Tensor, gt: Tensor, mask: Optional[Tensor] = None) -> Tensor:
+    """Mean over the batch of each sample's ``mean ((d - g) / m)^2`` over its valid pixels, ``m`` its mean GT depth.
+
+    RMSE in metres, what depth completion is judged by, weighs a far pixel's error by its size: 3 m off at 9 m costs
+    9x what 1 m off at 3 m costs. Hu's terms and the log-L1 term grow sub-linearly or relatively, so a model trained
+    on them alone gives up far regions cheaply (a few far points among near ones get pulled in). Dividing by the
+    sample's mean depth keeps the term scale-free across scenes.
+
+    Args:
+        pred: [B, 1, H, W] float predicted depth.
+        gt: [B, 1, H, W] float ground-truth depth, same unit as ``pred``.
+        mask: [B, 1, H, W] bool valid pixels, or None for ``gt > 0``; ANDed with ``isfinite(gt)``.
+
+    Returns:
+        0-dim float32 (float64 for float64 inputs) tensor; samples without a valid pixel count 0.
+    """
+    d, g, m = _prepare("scaled_l2_loss", pred, gt, mask)
+    with _no_autocast(d.device):
+        n = m.sum((1, 2, 3)).to(d.dtype)                                      # [B] valid pixels
+        zero = torch.zeros_like(d)
+        scale = torch.where(m, g, zero).sum((1, 2, 3)) / n.clamp_min(1)       # [B] mean GT depth
+        err = torch.where(m, (d - g) / scale.clamp_min(1e-6).view(-1, 1, 1, 1), zero)
+        per_sample = err.pow(2).sum((1, 2, 3)) / n.clamp_min(1)
+        return per_sample.mean()
+
+
 def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] = None, *,
                     gammas: Sequence[float] = DEFAULT_GAMMAS, alpha: float = 0.5, lam: float = 1.0,
-                    mu: float = 1.0, l1: float = 0.0, align: str = "area") -> Tensor:
-    """Point-Fusion's multi-scale loss ``sum_s gammas[s] * (hu_loss + l1 * log_l1_loss)(preds[s], gt_s, mask_s)``.
+                    mu: float = 1.0, l1: float = 0.0, l2: float = 0.0, align: str = "area") -> Tensor:
+    """Point-Fusion's multi-scale loss ``sum_s gammas[s] * (hu_loss + l1 * log_l1_loss + l2 * scaled_l2_loss)(preds[s],
+    gt_s, mask_s)``.
 
     Each prediction is compared at its own resolution; ``gt_s`` and ``mask_s`` come from :func:`downsample_depth`
     (masked average pooling of the full-resolution GT), so the gradient and normal terms at scale s use ``mask_s``
@@ -312,6 +339,7 @@ def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] 
             scales by default; pass your own for the 2-6 Fusion-Net ablations).
         alpha, lam, mu: as :func:`hu_loss`.
         l1: weight of :func:`log_l1_loss` beside the Hu loss at every scale (0: the paper's loss).
+        l2: weight of :func:`scaled_l2_loss` at every scale (0: the paper's loss).
         align: how ``gt_s`` sits on the fine grid, as :func:`downsample_depth`; ``"stride"`` for the Point-Fusion
             model's outputs (its coarse pixel i sits on fine pixel 2^s i).
 
@@ -340,6 +368,8 @@ def multiscale_loss(preds: Sequence[Tensor], gt: Tensor, mask: Optional[Tensor] 
         term = hu_loss(pred, gs, ms, alpha=alpha, lam=lam, mu=mu)
         if l1:
             term = term + l1 * log_l1_loss(pred, gs, ms)
+        if l2:
+            term = term + l2 * scaled_l2_loss(pred, gs, ms)
         term = gamma * term
         total = term if total is None else total + term
     return total

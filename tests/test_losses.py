@@ -299,3 +299,23 @@ def test_errors():
         multiscale_loss(p, p)
     with pytest.raises(ValueError, match=r"downsample_depth: size must lie in \[1, 4\] x \[1, 4\]"):
         downsample_depth(p, size=(0, 2))
+
+
+# ---- scaled L2 ------------------------------------------------------------------------------------------------------
+def test_scaled_l2_loss_values_scale_invariance_and_mask():
+    from pointfusion.losses import multiscale_loss, scaled_l2_loss
+
+    g = torch.Generator().manual_seed(0)
+    gt = 1 + 4 * torch.rand(2, 1, 6, 7, generator=g, dtype=torch.float64)
+    gt[0, 0, 0, :3] = 0                                                   # holes do not count
+    pred = gt * (1 + 0.2 * torch.randn(gt.shape, generator=g, dtype=torch.float64))
+    want = []
+    for b in range(2):
+        m = gt[b] > 0
+        want.append((((pred[b] - gt[b]) / gt[b][m].mean())[m] ** 2).mean())
+    torch.testing.assert_close(scaled_l2_loss(pred, gt), torch.stack(want).mean())
+    torch.testing.assert_close(scaled_l2_loss(7 * pred, 7 * gt), scaled_l2_loss(pred, gt))  # scale-free
+    assert scaled_l2_loss(gt, gt) == 0 and scaled_l2_loss(pred, torch.zeros_like(gt)) == 0  # no valid pixel: 0
+    one = multiscale_loss([pred], gt, gammas=(1.0,))
+    torch.testing.assert_close(multiscale_loss([pred], gt, gammas=(1.0,), l2=2.0), one + 2 * scaled_l2_loss(pred, gt))
+    torch.autograd.gradcheck(lambda p: scaled_l2_loss(p, gt), pred.clone().requires_grad_())

@@ -173,9 +173,10 @@ class PointFusion(nn.Module):
     Returns:
         dict with ``depth`` [B, 1, H, W] (the points' unit, positive), ``gate`` [B, 1, H, W] in (0, 1) (the finest
         Fusion-Net's confidence: how far it trusts its own depth over the coarser scale's; ones when the confidence
-        predictor is off; not an error estimate, which :func:`pointfusion.inference.depth_confidence` gives), ``multiscale`` list of S depth maps [B, 1, H_s, W_s] of the
-        padded grid, finest first, ``unit`` [B] the depth unit used (median valid point depth or 1) and, for the
-        fill model, ``fill`` [B, 1, H, W] the dense fill the network refined (0 where a sample has no point).
+        predictor is off; not an error estimate, which :func:`pointfusion.inference.depth_confidence` gives),
+        ``multiscale`` list of S depth maps [B, 1, H_s, W_s] of the padded grid, finest first, ``unit`` [B] the
+        depth unit used (median valid point depth or 1) and, for the fill model, ``fill`` [B, 1, H, W] the dense
+        fill the network refined (0 where a sample has no point).
     """
 
     def __init__(self, config: Optional[PointFusionConfig] = None, **overrides):

@@ -121,6 +121,7 @@ class LossConfig:
             a sixth scale and cut for fewer.
         alpha, lam, mu: log offset, gradient-term and normal-term weights (0.5, 1, 1 as Hu et al.).
         l1: weight of the log-L1 term (:func:`pointfusion.losses.log_l1_loss`) beside the Hu loss (0: the paper).
+        l2: weight of the depth-scaled L2 term (:func:`pointfusion.losses.scaled_l2_loss`), RMSE's own (0: the paper).
     """
 
     gammas: Tuple[float, ...] = ()
@@ -128,6 +129,7 @@ class LossConfig:
     lam: float = 1.0
     mu: float = 1.0
     l1: float = 0.0
+    l2: float = 0.0
 
 
 @dataclass
@@ -439,6 +441,7 @@ def _check_config(cfg: TrainConfig, source: str = "config") -> None:
     need(0 <= o.min_lr_ratio <= 1, "optim.min_lr_ratio", "in [0, 1]", o.min_lr_ratio)
     need(o.schedule_start >= 0, "optim.schedule_start", ">= 0", o.schedule_start)
     need(cfg.loss.l1 >= 0, "loss.l1", ">= 0", cfg.loss.l1)
+    need(cfg.loss.l2 >= 0, "loss.l2", ">= 0", cfg.loss.l2)
     need(1 <= d.points_focus[0] <= d.points_focus[1], "data.points_focus", "(lo, hi) with 1 <= lo <= hi",
          d.points_focus)
     need(0 <= d.points_focus_fraction <= 1, "data.points_focus_fraction", "in [0, 1]", d.points_focus_fraction)

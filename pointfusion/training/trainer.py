@@ -202,7 +202,7 @@ class Trainer:
         lc = self.cfg.loss
         # align="stride": the model's coarse pixel i sits on fine pixel 2^s i (its stride-2 convolutions)
         return multiscale_loss(preds, gt, gammas=self._gammas(len(preds)), alpha=lc.alpha, lam=lc.lam, mu=lc.mu,
-                               l1=lc.l1, align="stride")
+                               l1=lc.l1, l2=lc.l2, align="stride")
 
     def train_step(self, batch: Dict[str, Tensor]) -> Tensor:
         """Forward, backward and optimizer step on one batch; returns the (detached) loss."""
