@@ -313,7 +313,7 @@ def test_train_stopped_by_ctrl_c_exits_130(tmp_path, capsys, monkeypatch):
         is_main, world_size = True, 1
 
     class FakeTrainer:
-        def __init__(self, cfg, resume=None):
+        def __init__(self, cfg, resume=None, init_weights=None):
             self.info, self.step, self.device, self.global_batch, self.total_steps = Info(), 0, "cpu", 1, 10
             self.model = torch.nn.Linear(1, 1)
             self._stop_signal = None
