@@ -240,11 +240,11 @@ class PointFusion(nn.Module):
 
         # per-scale projections of the (compacted, valid) points; the fill model's guidance per scale
         projs = []
-        tie_break = torch.zeros(3, 3, device=intrinsics.device)
+        tie_break = intrinsics.new_zeros(3, 3)
         tie_break[0, 2], tie_break[1, 2] = TIE_BREAK_PX
         for s, size in enumerate(sizes):
             K_s = ops.scale_intrinsics(intrinsics, (Hp, Wp), size, mode="stride") if s else intrinsics
-            projs.append(ops.project_points(pts, K_s.float() + tie_break, size, lengths=lengths))
+            projs.append(ops.project_points(pts, K_s + tie_break, size, lengths=lengths))
         if self.uses_fill:
             guides, logfill = zip(*(self._guidance(p, size, lengths, u) for p, size in zip(projs, sizes)))
             sparse_in = guides[0]

@@ -318,6 +318,11 @@ class Trainer:
         return ckpt.write_checkpoint_dir(self.out / "checkpoints", f"step_{self.step:08d}", parts,
                                          keep_last=c.keep_last)
 
+    @staticmethod
+    def _saved_config(d: Path) -> TrainConfig:
+        """The training config a checkpoint folder was written with (its config.json)."""
+        return config_from_dict(json.loads((d / "config.json").read_text()), source=f"{d / 'config.json'}")
+
     def _load_model_weights(self, d: Path) -> dict:
         """Loads checkpoint ``d``'s weights (float32) into the model; returns their index."""
         weights, index = ckpt.load_tensors(d, "model")
@@ -331,10 +336,11 @@ class Trainer:
         config differs from this run's (the weights would not fit, or would mean another network).
         """
         d = ckpt.resolve_checkpoint(path)
-        saved = json.loads((d / "config.json").read_text()).get("model", {})
-        if saved != self.cfg.model.to_dict():
-            raise ValueError(f"pointfusion train --init-weights {d}: its model config {saved!r} differs from this "
-                             f"run's {self.cfg.model.to_dict()!r}; set the same model.* keys")
+        saved = self._saved_config(d)
+        diff = config_diff(saved, self.cfg).get("model")  # the model section is compared whole
+        if diff is not None:
+            raise ValueError(f"pointfusion train --init-weights {d}: its model config {diff[0]!r} differs from this "
+                             f"run's {diff[1]!r}; set the same model.* keys")
         self._load_model_weights(d)
 
     def load_checkpoint(self, path) -> None:
@@ -346,7 +352,7 @@ class Trainer:
         result (those of :data:`RUN_LENGTH_KEYS` may differ).
         """
         d = ckpt.resolve_checkpoint(path)
-        saved = config_from_dict(json.loads((d / "config.json").read_text()), source=f"{d / 'config.json'}")
+        saved = self._saved_config(d)
         diff = {k: v for k, v in config_diff(saved, self.cfg).items() if k not in RUN_LENGTH_KEYS}
         if diff:
             lines = "; ".join(f"{k}: checkpoint {a!r}, now {b!r}" for k, (a, b) in diff.items())
