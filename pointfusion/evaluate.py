@@ -215,19 +215,11 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         None when the method had no answer on any frame).
     """
     from .baselines import BASELINES
-    from .inference import run_model, working_side
+    from .inference import working_side
     from .metrics import MetricAccumulator
     from .training.data import mix_seed
 
-    if protocol not in ("nyu", "kitti"):
-        raise ValueError(f"evaluate: protocol must be 'nyu' or 'kitti', got {protocol!r}")
-    baselines = list(BASELINES) if baselines is None else list(baselines)
-    unknown = sorted(set(baselines) - set(BASELINES))
-    if unknown:
-        raise ValueError(f"pointfusion eval: unknown baseline(s) {unknown}; known: {list(BASELINES)}")
-    methods = ([model_name] if model is not None else []) + baselines
-    if not methods:
-        raise ValueError("pointfusion eval: nothing to evaluate (no model and no baseline)")
+    baselines, methods = _methods(model, baselines, protocol, model_name)
     if model is not None:
         working_side(model, max_side)  # a bad max_side fails before the sweep
         model.eval()
@@ -243,33 +235,62 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
                              "split without groundtruth?)")
         gt = frame["depth"].float()
         K = frame["intrinsics"].float()
-        H, W = gt.shape[-2:]
         for pi, pattern in enumerate(patterns):
             for n in counts:
                 pts = _points(pattern, frame, int(n), mix_seed(seed, i, pi, int(n)))
-                if model is not None:
-                    t0 = time.perf_counter()
-                    out = run_model(model, frame["rgb"][None].to(device), pts[None].to(device), K[None].to(device),
-                                    max_side=max_side)
-                    pred = out["depth"].float().cpu()
-                    seconds[model_name] += time.perf_counter() - t0
-                    acc[pattern][model_name][n].update(pred, gt[None])
-                uvz = _uvz(pts, K)
-                for b in baselines:
-                    t0 = time.perf_counter()
-                    dense = _run_baseline(b, BASELINES[b], uvz, (H, W))
-                    seconds[b] += time.perf_counter() - t0
-                    if dense is None:
-                        n_na[pattern][b][n] += 1
+                runs = _predictions(model, model_name, [(b, BASELINES[b]) for b in baselines], frame, pts, K,
+                                    tuple(gt.shape[-2:]), device, max_side)
+                for method, pred, dt in runs:
+                    seconds[method] += dt
+                    if pred is None:
+                        n_na[pattern][method][n] += 1
                     else:
-                        acc[pattern][b][n].update(torch.from_numpy(np.asarray(dense, np.float32))[None, None],
-                                                  gt[None])
+                        acc[pattern][method][n].update(pred, gt[None])
         if progress:
             print(f"pointfusion eval: frame {i + 1}/{len(frames)} {frame.get('name', '')}", file=sys.stderr)
     return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
             "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
             "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": _summary(acc, n_na),
             "max_side": max_side, "model_side": working_side(model, max_side) if model is not None else None}
+
+
+def _methods(model: Optional[nn.Module], baselines: Optional[Sequence[str]], protocol: str,
+             model_name: str) -> tuple:
+    """The argument checks of :func:`evaluate` (ValueError); returns (baselines, methods): the baseline names and
+    every method's row name, the model's first."""
+    from .baselines import BASELINES
+
+    if protocol not in ("nyu", "kitti"):
+        raise ValueError(f"evaluate: protocol must be 'nyu' or 'kitti', got {protocol!r}")
+    baselines = list(BASELINES) if baselines is None else list(baselines)
+    unknown = sorted(set(baselines) - set(BASELINES))
+    if unknown:
+        raise ValueError(f"pointfusion eval: unknown baseline(s) {unknown}; known: {list(BASELINES)}")
+    methods = ([model_name] if model is not None else []) + baselines
+    if not methods:
+        raise ValueError("pointfusion eval: nothing to evaluate (no model and no baseline)")
+    return baselines, methods
+
+
+def _predictions(model: Optional[nn.Module], model_name: str, baselines: list, frame: dict, pts: Tensor, K: Tensor,
+                 shape: tuple, device, max_side):
+    """Every method's depth from one frame's points: yields (method, depth [1, 1, H, W] float32 on the CPU or None
+    when the method has no answer, seconds it took), the model first (on ``frame["rgb"]``, ``pts`` [N, 3] and
+    ``K`` [3, 3]), then each of ``baselines`` ((name, fill function) pairs) on the same points."""
+    from .inference import run_model
+
+    if model is not None:
+        t0 = time.perf_counter()
+        out = run_model(model, frame["rgb"][None].to(device), pts[None].to(device), K[None].to(device),
+                        max_side=max_side)
+        pred = out["depth"].float().cpu()
+        yield model_name, pred, time.perf_counter() - t0
+    uvz = _uvz(pts, K)
+    for b, fill in baselines:
+        t0 = time.perf_counter()
+        dense = _run_baseline(b, fill, uvz, shape)
+        dt = time.perf_counter() - t0
+        yield b, None if dense is None else torch.from_numpy(np.asarray(dense, np.float32))[None, None], dt
 
 
 def _run_baseline(name: str, fill, uvz: np.ndarray, shape) -> Optional[np.ndarray]:
