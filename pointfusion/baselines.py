@@ -211,18 +211,8 @@ def ipbasic_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, ma
     """
     fn = "ipbasic_fill"
     nd = _scipy(fn).ndimage
-    if blur not in ("gaussian", None):
-        raise ValueError(f"pointfusion.baselines.{fn}: blur must be 'gaussian' or None, got {blur!r}")
-    if not (max_depth > threshold > 0):
-        raise ValueError(f"pointfusion.baselines.{fn}: need max_depth > threshold > 0, "
-                         f"got max_depth={max_depth!r}, threshold={threshold!r}")
-    for name, size in (("close_size", close_size), ("fill_size", fill_size), ("extrapolate_size", extrapolate_size)):
-        if not isinstance(size, int) or size < 1 or size % 2 == 0:
-            raise ValueError(f"pointfusion.baselines.{fn}: {name} must be an odd positive int, got {size!r}")
-    kernel = np.asarray(dilation_kernel).astype(bool)
-    if kernel.ndim != 2 or kernel.shape[0] % 2 == 0 or kernel.shape[1] % 2 == 0 or not kernel.any():
-        raise ValueError(f"pointfusion.baselines.{fn}: dilation_kernel must be a 2-D footprint of odd sizes with "
-                         f"at least one True, got shape {list(kernel.shape)}")
+    kernel = _ipbasic_kernel(fn, blur, max_depth, threshold, dilation_kernel, close_size=close_size,
+                             fill_size=fill_size, extrapolate_size=extrapolate_size)
     uv, depth, (H, W) = _samples(fn, sparse, shape)
     if len(depth) == 0:
         return None
@@ -239,6 +229,42 @@ def ipbasic_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, ma
     # IP-Basic works in float32 (its PNG / 256 maps); so do we, to match its rounding.
     d = np.zeros((H, W), np.float32)
     d[has] = max_depth - raster[has]
+    d = _ipbasic_morphology(nd, d, threshold, kernel, close_size, fill_size, extrapolate, extrapolate_size,
+                            fill_holes)
+    d = nd.median_filter(d, size=5, mode="nearest")
+    if blur == "gaussian":
+        valid = d > threshold
+        blurred = nd.correlate1d(nd.correlate1d(d, _GAUSS_5, axis=0, mode="mirror"), _GAUSS_5, axis=1, mode="mirror")
+        d[valid] = blurred[valid]
+    valid = d > threshold
+    out = np.zeros((H, W), np.float64)
+    out[valid] = max_depth - d[valid]
+    return _as_output(out, sparse)
+
+
+def _ipbasic_kernel(fn: str, blur, max_depth: float, threshold: float, dilation_kernel, **sizes: int) -> np.ndarray:
+    """The settings checks of :func:`ipbasic_fill` (ValueError); returns ``dilation_kernel`` as a bool footprint.
+    ``sizes``: the square kernel sizes by argument name (odd positive ints)."""
+    if blur not in ("gaussian", None):
+        raise ValueError(f"pointfusion.baselines.{fn}: blur must be 'gaussian' or None, got {blur!r}")
+    if not (max_depth > threshold > 0):
+        raise ValueError(f"pointfusion.baselines.{fn}: need max_depth > threshold > 0, "
+                         f"got max_depth={max_depth!r}, threshold={threshold!r}")
+    for name, size in sizes.items():
+        if not isinstance(size, int) or size < 1 or size % 2 == 0:
+            raise ValueError(f"pointfusion.baselines.{fn}: {name} must be an odd positive int, got {size!r}")
+    kernel = np.asarray(dilation_kernel).astype(bool)
+    if kernel.ndim != 2 or kernel.shape[0] % 2 == 0 or kernel.shape[1] % 2 == 0 or not kernel.any():
+        raise ValueError(f"pointfusion.baselines.{fn}: dilation_kernel must be a 2-D footprint of odd sizes with "
+                         f"at least one True, got shape {list(kernel.shape)}")
+    return kernel
+
+
+def _ipbasic_morphology(nd, d: np.ndarray, threshold: float, kernel: np.ndarray, close_size: int, fill_size: int,
+                        extrapolate: bool, extrapolate_size: int, fill_holes: bool) -> np.ndarray:
+    """The morphological steps of :func:`ipbasic_fill` on the inverted float32 map ``d`` [H, W] (0 = empty), up
+    to the blurs: dilate, close, fill, optionally extrapolate upwards and fill the remaining holes."""
+    H, W = d.shape
     d = nd.grey_dilation(d, footprint=kernel, mode="constant", cval=0.0)  # values >= 0: cval 0 ignores the outside
     d = nd.grey_erosion(nd.grey_dilation(d, size=close_size, mode="constant", cval=0.0),
                         size=close_size, mode="constant", cval=np.inf)
@@ -257,15 +283,7 @@ def ipbasic_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, ma
         empty = d < threshold
         idx = nd.distance_transform_edt(empty, return_distances=False, return_indices=True)
         d = d[idx[0], idx[1]]
-    d = nd.median_filter(d, size=5, mode="nearest")
-    if blur == "gaussian":
-        valid = d > threshold
-        blurred = nd.correlate1d(nd.correlate1d(d, _GAUSS_5, axis=0, mode="mirror"), _GAUSS_5, axis=1, mode="mirror")
-        d[valid] = blurred[valid]
-    valid = d > threshold
-    out = np.zeros((H, W), np.float64)
-    out[valid] = max_depth - d[valid]
-    return _as_output(out, sparse)
+    return d
 
 
 def densify_fill(sparse: ArrayLike, shape: Optional[Sequence[int]] = None, *, sectors: int = 4,
