@@ -24,6 +24,9 @@ def densify(uv: Tensor, depth: Tensor, image_size, *, lengths: Optional[Tensor] 
             power: float = 2.0, chunk: int = 4096) -> tuple[Tensor, Tensor]:
     """Reference of :func:`pointfusion.ops.densify`: sector-nearest inverse-distance weighting, all pairs.
 
+    One function on purpose (about 90 lines, half of them this docstring, the definition): the body follows the
+    definition step by step, one chunk of pixels at a time, which reads best for an oracle.
+
     For every pixel centre q = (j, i) of an H x W grid and every valid point p (inside ``lengths``, ``uv`` and
     ``depth`` finite, ``depth > 0``, ``uv`` inside the pixel area ``[-0.5, W - 0.5) x [-0.5, H - 0.5)``), with
     ``dx = u_p - j``, ``dy = v_p - i``, ``d2 = dx^2 + dy^2`` (the distance to the pixel centre itself) and

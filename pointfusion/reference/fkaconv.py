@@ -93,6 +93,9 @@ def fkaconv(x: Tensor, pos: Tensor, support: Tensor, idx: Tensor, weights: dict[
             training: bool = False, momentum: float = 0.1, eps: float = 1e-5) -> tuple[Tensor, Tensor]:
     """Masked, variable-length FKAConv (LightConvPoint v0.2 maths), the project's reference.
 
+    One function on purpose (about 110 lines, half of them this docstring): a straight-line definition in the
+    order of docs/fkaconv.md reads best for an oracle; the argument checks are ``_checked_weights``.
+
     A point (input or support) is *valid* when its index is below its cloud's length and all its
     coordinates are finite. A neighbour entry ``idx[b, m, k]`` is *valid* when its support point is
     valid and the index is in [0, N) and names a valid point; -1 means "no neighbour". Invalid entries
