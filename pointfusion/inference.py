@@ -13,7 +13,8 @@ learnt; :data:`DEFAULT_MAX_SIDE` for a model that does not record it): on the re
 measured better than full resolution, and it is much cheaper. Back at the input size (:func:`run_model`), the fill
 model's correction (log depth minus log fill) is upsampled and applied to the fill computed at full resolution, so
 the points' detail is kept; other models' depth is upsampled. Both upsamplings are joint bilateral, guided by the
-full-resolution image (:func:`upsample_depth`), which keeps edges on colour edges.
+full-resolution image (:func:`upsample_depth`), which keeps edges on colour edges. The working resolution's
+helpers are in :mod:`pointfusion.resolution` (its public names re-exported here).
 
 Shipped checkpoints live in ``pointfusion/weights/<name>/`` (see :data:`SHIPPED`); ``checkpoint=None`` uses
 ``"pointfusion"`` if shipped, else ``"pointfusion-small"``.
@@ -35,13 +36,11 @@ from torch import Tensor, nn
 
 from . import checkpoint as ckpt
 from . import ops
+from .resolution import (DEFAULT_MAX_SIDE, area_intrinsics, check_max_side, upsample_depth, working_side,
+                         working_size)
 
 __all__ = ["Prediction", "predict", "run_model", "working_side", "depth_confidence", "load_model", "checkpoint_path",
            "SHIPPED", "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
-
-DEFAULT_MAX_SIDE = 320
-"""Working resolution (longer side, pixels) of ``max_side="auto"`` for a model that does not record the size it was
-trained at (:func:`load_model` records it as ``model.trained_image_size``); see the module docstring."""
 
 
 class InputWarning(UserWarning):
@@ -248,76 +247,6 @@ def check_intrinsics(K, image_hw, name: str = "intrinsics") -> str:
     return ""
 
 
-def _area_intrinsics(K: Tensor, sx: float, sy: float) -> Tensor:
-    K2 = K.clone()
-    K2[0, 0] *= sx
-    K2[0, 1] *= sx
-    K2[1, 1] *= sy
-    K2[0, 2] = (K2[0, 2] + 0.5) * sx - 0.5
-    K2[1, 2] = (K2[1, 2] + 0.5) * sy - 0.5
-    return K2
-
-
-@torch.no_grad()
-def upsample_depth(depth: Tensor, guide_lo: Tensor, guide: Tensor, *, others=(), sigma_color: float = 0.1,
-                   pixels_per_chunk: int = 1 << 21):
-    """Joint bilateral upsampling (Kopf et al., SIGGRAPH 2007) of a low-resolution depth map to the resolution
-    of its guide image: each output pixel averages its 2 x 2 nearest low-resolution depths with their bilinear
-    weights, each multiplied by how alike the guide's colour at the output pixel is to the low-resolution
-    guide's colour there (Gaussian, ``sigma_color`` in [0, 1] units, summed over RGB). A depth edge that lies on a
-    colour edge stays sharp instead of being smeared across it as bilinear upsampling does; in flat colour it
-    is bilinear upsampling.
-
-    Args:
-        depth: [h, w] float. guide_lo: [3, h, w] the image the depth was computed from. guide: [3, H, W].
-        others: more [h, w] maps upsampled with the same weights (e.g. the confidence).
-        pixels_per_chunk: output pixels per step (bounds the memory: about 100 bytes per pixel of a chunk;
-            few large steps are much faster than many small ones on a busy CPU).
-
-    Returns:
-        [H, W] float32 (a tuple with the upsampled ``others`` after it when they are given).
-    """
-    h, w = depth.shape
-    H, W = guide.shape[-2:]
-    maps = torch.stack([depth.float()] + [o.float() for o in others])  # [M, h, w]
-    M = maps.shape[0]
-    lo = torch.cat([guide_lo.float(), maps])  # colour and maps gathered together: [3 + M, h, w]
-    out = torch.empty(M, H, W)
-    xl = (torch.arange(W, dtype=torch.float32) + 0.5) * (w / W) - 0.5
-    x0 = torch.floor(xl).long()
-    fx = xl - x0
-    inv2c = 1.0 / (2 * sigma_color ** 2)
-    rows = max(1, pixels_per_chunk // max(W, 1))
-    for r0 in range(0, H, rows):
-        r1 = min(H, r0 + rows)
-        yl = (torch.arange(r0, r1, dtype=torch.float32) + 0.5) * (h / H) - 0.5
-        y0 = torch.floor(yl).long()
-        fy = yl - y0
-        g = guide[:, r0:r1].float()
-        den = torch.zeros(r1 - r0, W)
-        num = torch.zeros(M, r1 - r0, W)
-        for dy in (0, 1):
-            lo_rows = lo.index_select(1, (y0 + dy).clamp(0, h - 1))  # [3 + M, R, w]
-            wy = (fy if dy else 1 - fy)[:, None]
-            for dx in (0, 1):
-                q = lo_rows.index_select(2, (x0 + dx).clamp(0, w - 1))  # [3 + M, R, W]
-                wx = (fx if dx else 1 - fx)[None]
-                # a small floor keeps the weights from vanishing where no neighbour has the pixel's colour
-                wgt = torch.exp((g - q[:3]).square_().sum(0).mul_(-inv2c)).add_(1e-4).mul_(wy * wx)
-                den += wgt
-                num += wgt * q[3:]
-        out[:, r0:r1] = num / den
-    return out[0] if not others else tuple(out)
-
-
-def _check_max_side(max_side, who: str) -> None:
-    if max_side == "auto" or max_side is None:
-        return
-    if isinstance(max_side, bool) or not isinstance(max_side, int) or max_side < 0 or 0 < max_side < 8:
-        raise ValueError(f"{who}: max_side must be 'auto', an integer >= 8, or None / 0 for full size, got "
-                         f"{max_side!r}")
-
-
 CORRECTION_FADE = 3.0
 """Within this many working-resolution pixels of the nearest point, :func:`run_model` fades the fill model's
 upsampled correction linearly to 0 at the point: there the full-resolution fill is (close to) the measurement,
@@ -363,21 +292,6 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor
     return (1 / (1 + spread.float() * far / CONFIDENCE_SCALE)).float()
 
 
-def _working_size(H: int, W: int, side: int) -> tuple:
-    """(h, w) of an H x W image brought to a longer side of ``side`` pixels."""
-    s = side / max(H, W)
-    return max(1, round(H * s)), max(1, round(W * s))
-
-
-def working_side(model: nn.Module, max_side: Union[int, str, None]) -> Optional[int]:
-    """The longer side, in pixels, that :func:`run_model` runs ``model`` at for ``max_side``; None: full size."""
-    _check_max_side(max_side, "pointfusion.run_model")
-    if max_side == "auto":
-        size = getattr(model, "trained_image_size", None)
-        return max(size) if size else DEFAULT_MAX_SIDE
-    return max_side or None
-
-
 @torch.no_grad()
 def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor, *,
               max_side: Union[int, str, None] = "auto", lengths: Optional[Tensor] = None) -> dict:
@@ -413,9 +327,9 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     if small:
         depth = model(rgb, points, K, **kw)["depth"].float()
     else:
-        h, w = _working_size(H, W, side)
+        h, w = working_size(H, W, side)
         rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
-        K_lo = torch.stack([_area_intrinsics(k, w / W, h / H) for k in K])
+        K_lo = torch.stack([area_intrinsics(k, w / W, h / H) for k in K])
         out = model(rgb_lo, points, K_lo, **kw)
         depth_lo = out["depth"].float().cpu()
         fill_lo = out["fill"].float().cpu() if is_fill else None
@@ -473,7 +387,7 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     problem = check_intrinsics(K.double().numpy(), (H, W))
     if problem:
         raise ValueError(f"pointfusion.predict: {problem}")
-    _check_max_side(max_side, "pointfusion.predict")
+    check_max_side(max_side, "pointfusion.predict")
     usable = torch.isfinite(pts).all(1) & (pts[:, 2] > 0)
     if len(pts) and not bool(usable.any()):
         warnings.warn(f"none of the {len(pts)} points is usable (all non-finite or behind the camera, z <= 0): "
@@ -498,7 +412,7 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     if not side or max(H, W) <= side:
         note(f"model at {W}x{H}, {int(usable.sum())} points")
     else:
-        h, w = _working_size(H, W, side)
+        h, w = working_size(H, W, side)
         note(f"model at {w}x{h} (input {W}x{H}, max side {side}), {int(usable.sum())} points")
     t0 = time.perf_counter()
     out = run_model(model, img[None].to(dev), pts[None].to(dev), K[None].to(dev), max_side=side)
