@@ -52,6 +52,8 @@ class LCPFKAConv(nn.Module):
         self.bias = bias
         self.dim = dim
 
+        # pointfusion.nn.FKAConv builds the same modules in the same order (weight compatibility); transcribed here
+        # from LightConvPoint, not shared, so that the oracle stays independent of the product it checks.
         self.cv = nn.Conv2d(in_channels, out_channels, (1, kernel_size), bias=bias)
 
         self.norm_radius_momentum = 0.1
