@@ -204,13 +204,21 @@ def _depth_options(p) -> None:
 
 
 def _max_side_arg(text: str):
-    """--max-side of predict and eval: 'auto', 0 (full size) or an integer >= 8."""
-    if text == "auto":
-        return text
-    try:
-        side = int(text)
-    except ValueError:
-        side = -1
-    if side < 0 or 0 < side < 8:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto', 0 (full size) or an integer >= 8")
-    return side
+    """--max-side of predict and eval: 'auto', 0 or 'full' (full size), an integer >= 8, or a comma-separated list
+    of those (the model runs at each; a tuple)."""
+    items = text.split(",")
+    sides = []
+    for item in items:
+        item = item.strip()
+        if item in ("auto", "full"):
+            sides.append(0 if item == "full" else item)
+            continue
+        try:
+            side = int(item)
+        except ValueError:
+            side = -1
+        if side < 0 or 0 < side < 8:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected 'auto', 0 or 'full' (full size), an integer >= 8, "
+                                             "or a comma-separated list of those (e.g. auto,full)")
+        sides.append(side)
+    return sides[0] if len(sides) == 1 else tuple(sides)

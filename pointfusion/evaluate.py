@@ -215,13 +215,13 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         None when the method had no answer on any frame).
     """
     from .baselines import BASELINES
-    from .inference import working_side
+    from .inference import working_sides
     from .metrics import MetricAccumulator
     from .training.data import mix_seed
 
     baselines, methods = _methods(model, baselines, protocol, model_name)
     if model is not None:
-        working_side(model, max_side)  # a bad max_side fails before the sweep
+        working_sides(model, max_side)  # a bad max_side fails before the sweep
         model.eval()
         device = device or next(model.parameters()).device
     new_acc = MetricAccumulator.kitti if protocol == "kitti" else MetricAccumulator.nyu
@@ -251,7 +251,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
     return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
             "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
             "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": _summary(acc, n_na),
-            "max_side": max_side, "model_side": working_side(model, max_side) if model is not None else None}
+            "max_side": max_side, "model_side": _model_side(model, max_side)}
 
 
 def _methods(model: Optional[nn.Module], baselines: Optional[Sequence[str]], protocol: str,
@@ -291,6 +291,16 @@ def _predictions(model: Optional[nn.Module], model_name: str, baselines: list, f
         dense = _run_baseline(b, fill, uvz, shape)
         dt = time.perf_counter() - t0
         yield b, None if dense is None else torch.from_numpy(np.asarray(dense, np.float32))[None, None], dt
+
+
+def _model_side(model: Optional[nn.Module], max_side):
+    """The results' ``model_side``: the working side (a list for a multi-resolution run), None without a model."""
+    from .inference import working_sides
+
+    if model is None:
+        return None
+    sides = working_sides(model, max_side)
+    return sides[0] if len(sides) == 1 else list(sides)
 
 
 def _run_baseline(name: str, fill, uvz: np.ndarray, shape) -> Optional[np.ndarray]:

@@ -37,10 +37,11 @@ from torch import Tensor, nn
 from . import checkpoint as ckpt
 from . import ops
 from .resolution import (DEFAULT_MAX_SIDE, area_intrinsics, check_max_side, upsample_depth, working_side,
-                         working_size)
+                         working_sides, working_size)
 
-__all__ = ["Prediction", "predict", "run_model", "working_side", "depth_confidence", "load_model", "checkpoint_path",
-           "SHIPPED", "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning", "check_intrinsics"]
+__all__ = ["Prediction", "predict", "run_model", "working_side", "working_sides", "depth_confidence", "load_model",
+           "checkpoint_path", "SHIPPED", "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning",
+           "check_intrinsics"]
 
 
 class InputWarning(UserWarning):
@@ -294,7 +295,7 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor
 
 @torch.no_grad()
 def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor, *,
-              max_side: Union[int, str, None] = "auto", lengths: Optional[Tensor] = None) -> dict:
+              max_side="auto", lengths: Optional[Tensor] = None) -> dict:
     """A Point-Fusion model at its working resolution, the result back at the input's.
 
     The image is area-downsampled so that its longer side is :func:`working_side` (the intrinsics with it) and
@@ -303,13 +304,15 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     resolution (the model's sectors), faded out within :data:`CORRECTION_FADE` working pixels of each point, so
     the fill's full-resolution detail around every point is kept; for other models, and samples without a point,
     the depth itself is upsampled. Upsampling: :func:`upsample_depth` (joint bilateral, guided by ``rgb``). Images
-    no larger than the working side run as they are. The confidence is :func:`depth_confidence` of the result.
+    no larger than the working side run as they are. With a list of sides the model runs at each (sides at or
+    above the input's size once, as it is) and the depth is the geometric mean of the runs' depths (for the fill
+    model: the fill times exp of the mean correction). The confidence is :func:`depth_confidence` of the result.
 
     Args:
         model: :class:`pointfusion.models.PointFusion` (or a module with its forward and outputs).
         rgb: [B, 3, H, W] float in [0, 1]. points: [B, N, 3] camera frame. intrinsics: [B, 3, 3] or [3, 3].
         max_side: ``"auto"`` (the side the checkpoint was trained at, ``model.trained_image_size``, else
-            :data:`DEFAULT_MAX_SIDE`), an integer >= 8, or None / 0 (full size).
+            :data:`DEFAULT_MAX_SIDE`), an integer >= 8, None / 0 (full size), or a tuple / list of those.
         lengths: optional int64 [B], valid points per sample.
 
     Returns:
@@ -317,47 +320,60 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
         model, ``fill`` [B, 1, H, W] (the fill at the input's size, 0 where a sample has no point); on the CPU when
         upsampled (the bilateral upsampling runs there), else on the model's device.
     """
-    side = working_side(model, max_side)
     B, _, H, W = rgb.shape
     K = intrinsics.expand(B, 3, 3) if intrinsics.dim() == 2 else intrinsics
     kw = {} if lengths is None else {"lengths": lengths}
-    is_fill = getattr(getattr(model, "config", None), "prior", "none") == "fill"
-    sectors = getattr(getattr(model, "config", None), "fill_sectors", 4)
-    small = not side or max(H, W) <= side
-    if small:
-        depth = model(rgb, points, K, **kw)["depth"].float()
-    else:
-        h, w = working_size(H, W, side)
-        rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
-        K_lo = torch.stack([area_intrinsics(k, w / W, h / H) for k in K])
-        out = model(rgb_lo, points, K_lo, **kw)
-        depth_lo = out["depth"].float().cpu()
-        fill_lo = out["fill"].float().cpu() if is_fill else None
-        rgb_lo, rgb = rgb_lo.float().cpu(), rgb.float().cpu()
-        points, K = points.cpu(), K.cpu()
-        lengths = None if lengths is None else lengths.cpu()
-    # the fill (and distance to the nearest point) at the input's size, as ops.densify computes it; the confidence
-    # needs it too, and the number of points in the image
-    proj = ops.project_points(points.detach().float(), K.float(), (H, W), lengths=lengths)
-    dense = ops.densify_uv(proj.uv, proj.depth, (H, W), sectors=sectors, lengths=lengths)
-    if not small:
-        depth = torch.empty(B, 1, H, W)
-        for b in range(B):
-            if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((dense.depth[b] > 0).all()):
-                corr = upsample_depth(torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0]), rgb_lo[b], rgb[b])
-                fade = (dense.distance[b, 0] * (w / W) / CORRECTION_FADE).clamp(max=1)  # in working pixels
-                depth[b, 0] = dense.depth[b, 0] * torch.exp(fade * corr)
-            else:  # the paper's network, or no point in this sample: the depth itself
-                depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb[b])
+    config = getattr(model, "config", None)
+    is_fill = getattr(config, "prior", "none") == "fill"
+    # None: the model runs at the input's size
+    sides = working_sides(model, max_side)
+    runs = tuple(dict.fromkeys(side if side and max(H, W) > side else None for side in sides))
+    # the fill (and distance to the nearest point) at the input's size, as ops.densify computes it; the upsampled
+    # runs and the confidence need it (and the number of points in the image); on the CPU where a run upsamples
+    where = torch.device("cpu") if any(runs) else points.device
+    pts, Kd = points.detach().float().to(where), K.float().to(where)
+    lens = None if lengths is None else lengths.to(where)
+    proj = ops.project_points(pts, Kd, (H, W), lengths=lens)
+    dense = ops.densify_uv(proj.uv, proj.depth, (H, W), sectors=getattr(config, "fill_sectors", 4), lengths=lens)
+    depths = [_depth_at(model, side, rgb, points, K, kw, dense, is_fill) for side in runs]
+    if len(depths) == 1:
+        depth = depths[0]
+    else:  # the geometric mean: the fill model's corrections are averaged in log depth
+        depth = torch.stack([torch.log(d.to(where)) for d in depths]).mean(0).exp()
     result = {"depth": depth, "confidence": depth_confidence(depth, dense.distance, (proj.pix >= 0).sum(1))}
     if is_fill:
         result["fill"] = dense.depth
     return result
 
 
+def _depth_at(model: nn.Module, side: Optional[int], rgb: Tensor, points: Tensor, K: Tensor, kw: dict, dense,
+              is_fill: bool) -> Tensor:
+    """One run of :func:`run_model`: the model at working side ``side`` (None: at the input's size, on its device),
+    the depth brought back to the input's size on the CPU. ``dense``: ops.densify's result at the input's size."""
+    B, _, H, W = rgb.shape
+    if side is None:
+        return model(rgb, points, K, **kw)["depth"].float()
+    h, w = working_size(H, W, side)
+    rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
+    K_lo = torch.stack([area_intrinsics(k, w / W, h / H) for k in K])
+    out = model(rgb_lo, points, K_lo, **kw)
+    depth_lo = out["depth"].float().cpu()
+    fill_lo = out["fill"].float().cpu() if is_fill else None
+    rgb_lo, rgb = rgb_lo.float().cpu(), rgb.float().cpu()
+    depth = torch.empty(B, 1, H, W)
+    for b in range(B):
+        if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((dense.depth[b] > 0).all()):
+            corr = upsample_depth(torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0]), rgb_lo[b], rgb[b])
+            fade = (dense.distance[b, 0] * (w / W) / CORRECTION_FADE).clamp(max=1)  # in working pixels
+            depth[b, 0] = dense.depth[b, 0] * torch.exp(fade * corr)
+        else:  # the paper's network, or no point in this sample: the depth itself
+            depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb[b])
+    return depth
+
+
 @torch.no_grad()
 def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = None,
-            device: Union[str, torch.device, None] = None, max_side: Union[int, str, None] = "auto",
+            device: Union[str, torch.device, None] = None, max_side="auto",
             progress: Optional[Callable[[str], None]] = None) -> Prediction:
     """Dense depth for one image from sparse 3D points.
 
@@ -369,8 +385,9 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
         checkpoint: checkpoint path (see :func:`load_model`), a shipped name, or None for the shipped default.
         device: default CUDA when available, else the CPU. The model is cached between calls.
         max_side: the model runs on the image resized so that its longer side is at most this: ``"auto"`` (the
-            side the checkpoint was trained at), an integer >= 8, or None / 0 (full size); the result comes back
-            to H x W as :func:`run_model` says.
+            side the checkpoint was trained at), an integer >= 8, None / 0 (full size), or a tuple / list of those
+            (the model runs at each, the depths are averaged in log); the result comes back to H x W as
+            :func:`run_model` says.
         progress: called with a short message at each stage (e.g. ``print``), for long runs.
 
     Returns:
@@ -408,14 +425,13 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     dev = _device(device)
     model = _cached_model(checkpoint, dev)
     note = progress or (lambda msg: None)
-    side = working_side(model, max_side)
-    if not side or max(H, W) <= side:
-        note(f"model at {W}x{H}, {int(usable.sum())} points")
-    else:
-        h, w = working_size(H, W, side)
-        note(f"model at {w}x{h} (input {W}x{H}, max side {side}), {int(usable.sum())} points")
+    sides = working_sides(model, max_side)
+    at = [f"{w}x{h}" for h, w in ((H, W) if not side or max(H, W) <= side else working_size(H, W, side)
+                                  for side in sides)]
+    note(f"model at {' and '.join(dict.fromkeys(at))} (input {W}x{H}, max side {max_side}), {int(usable.sum())} "
+         "points")
     t0 = time.perf_counter()
-    out = run_model(model, img[None].to(dev), pts[None].to(dev), K[None].to(dev), max_side=side)
+    out = run_model(model, img[None].to(dev), pts[None].to(dev), K[None].to(dev), max_side=max_side)
     depth, conf = out["depth"][0, 0].float().cpu(), out["confidence"][0, 0].float().cpu()
     note(f"model and upsampling {time.perf_counter() - t0:.1f} s")
     return Prediction(depth=depth.numpy(), confidence=conf.numpy())

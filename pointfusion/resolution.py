@@ -6,12 +6,13 @@ which re-exports the public names.
 """
 from __future__ import annotations
 
-from typing import Optional, Union
+from typing import Optional, Tuple, Union
 
 import torch
 from torch import Tensor, nn
 
-__all__ = ["DEFAULT_MAX_SIDE", "check_max_side", "working_side", "working_size", "area_intrinsics", "upsample_depth"]
+__all__ = ["DEFAULT_MAX_SIDE", "check_max_side", "working_side", "working_sides", "working_size", "area_intrinsics",
+           "upsample_depth"]
 
 DEFAULT_MAX_SIDE = 320
 """Working resolution (longer side, pixels) of ``max_side="auto"`` for a model that does not record the size it was
@@ -20,13 +21,21 @@ trained at (:func:`pointfusion.load_model` records it as ``model.trained_image_s
 
 
 def check_max_side(max_side, who: str) -> None:
-    """ValueError (its message starting with ``who``) unless ``max_side`` is ``"auto"``, an integer >= 8, or None /
-    0 (full size)."""
+    """ValueError (its message starting with ``who``) unless ``max_side`` is ``"auto"``, an integer >= 8, None / 0
+    (full size), or a non-empty tuple / list of those (a multi-resolution run, :func:`working_sides`)."""
+    if isinstance(max_side, (tuple, list)):
+        if not max_side:
+            raise ValueError(f"{who}: max_side is an empty {type(max_side).__name__}; give at least one side")
+        for side in max_side:
+            if isinstance(side, (tuple, list)):
+                raise ValueError(f"{who}: max_side {max_side!r}: a list of sides cannot be nested")
+            check_max_side(side, who)
+        return
     if max_side == "auto" or max_side is None:
         return
     if isinstance(max_side, bool) or not isinstance(max_side, int) or max_side < 0 or 0 < max_side < 8:
-        raise ValueError(f"{who}: max_side must be 'auto', an integer >= 8, or None / 0 for full size, got "
-                         f"{max_side!r}")
+        raise ValueError(f"{who}: max_side must be 'auto', an integer >= 8, None / 0 for full size, or a list of "
+                         f"those, got {max_side!r}")
 
 
 def working_size(H: int, W: int, side: int) -> tuple:
@@ -36,13 +45,24 @@ def working_size(H: int, W: int, side: int) -> tuple:
 
 
 def working_side(model: nn.Module, max_side: Union[int, str, None]) -> Optional[int]:
-    """The longer side, in pixels, that :func:`pointfusion.inference.run_model` runs ``model`` at for ``max_side``;
-    None: full size."""
+    """The longer side, in pixels, that :func:`pointfusion.inference.run_model` runs ``model`` at for one
+    ``max_side`` (not a list: see :func:`working_sides`); None: full size."""
     check_max_side(max_side, "pointfusion.run_model")
+    if isinstance(max_side, (tuple, list)):
+        raise ValueError(f"pointfusion.run_model: working_side takes one max_side, got the list {max_side!r} (use "
+                         "working_sides)")
     if max_side == "auto":
         size = getattr(model, "trained_image_size", None)
         return max(size) if size else DEFAULT_MAX_SIDE
     return max_side or None
+
+
+def working_sides(model: nn.Module, max_side) -> Tuple[Optional[int], ...]:
+    """The working sides of ``max_side`` (one value or a list of them), each as :func:`working_side` gives it,
+    without repeats, in the given order."""
+    sides = max_side if isinstance(max_side, (tuple, list)) else (max_side,)
+    check_max_side(max_side, "pointfusion.run_model")
+    return tuple(dict.fromkeys(working_side(model, side) for side in sides))
 
 
 def area_intrinsics(K: Tensor, sx: float, sy: float) -> Tensor:

@@ -13,7 +13,7 @@ from tiny_model import REAL, tiny_checkpoint  # noqa: E402,F401
 import pointfusion  # noqa: E402
 from pointfusion import ops  # noqa: E402
 from pointfusion.inference import (DEFAULT_MAX_SIDE, depth_confidence, run_model, upsample_depth,  # noqa: E402
-                                   working_side)
+                                   working_side, working_sides)
 from pointfusion.models import PointFusion  # noqa: E402
 
 
@@ -102,9 +102,37 @@ def test_working_side_auto_and_errors():
     model.trained_image_size = (96, 128)
     assert working_side(model, "auto") == 128
     assert working_side(model, 200) == 200 and working_side(model, None) is None and working_side(model, 0) is None
-    for bad in (3, -1, True, 2.5, "big"):
-        with pytest.raises(ValueError, match=r"pointfusion.run_model: max_side must be 'auto', an integer >= 8"):
-            working_side(model, bad)
+    for bad in (3, -1, True, 2.5, "big", ("auto", 3)):
+        with pytest.raises(ValueError, match=r"pointfusion.run_model: max_side must be 'auto', an integer >= 8, "
+                                             r"None / 0 for full size, or a list of those, got "):
+            working_sides(model, bad)
+    for bad, what in (((), "max_side is an empty tuple"), ([("auto",)], "a list of sides cannot be nested")):
+        with pytest.raises(ValueError, match=f"pointfusion.run_model: .*{what}"):
+            working_sides(model, bad)
+    with pytest.raises(ValueError, match="working_side takes one max_side, got the list"):
+        working_side(model, ("auto", None))
+    # one side per distinct working side, in order: "auto" is 128 here, 0 and None are both full size
+    assert working_sides(model, "auto") == (128,)
+    assert working_sides(model, [128, "auto", 0, None, 64]) == (128, None, 64)
+
+
+def test_several_sides_give_the_geometric_mean_of_their_runs():
+    # the fill model's corrections are averaged in log depth; sides at or above the image's size run once
+    torch.manual_seed(0)
+    model = PointFusion(width=0.125).eval()
+    for net in model.nets:  # a nonzero correction
+        torch.nn.init.normal_(net.refine[-1].weight, std=0.05)
+    rgb, pts, K = _frame()
+    runs = {side: run_model(model, rgb, pts, K, max_side=side) for side in (32, 48, None)}
+    assert not torch.allclose(runs[32]["depth"], runs[None]["depth"])
+    for sides, parts in (((32, None), (32, None)), ((32, 64, 100, None), (32, None)), ([32, 48, 0], (32, 48, None))):
+        out = run_model(model, rgb, pts, K, max_side=sides)
+        want = torch.stack([runs[p]["depth"].log() for p in parts]).mean(0).exp()
+        torch.testing.assert_close(out["depth"], want)
+        torch.testing.assert_close(out["fill"], runs[32]["fill"])
+        dist = ops.densify(pts, K, (48, 64), sectors=model.config.fill_sectors).distance
+        torch.testing.assert_close(out["confidence"], depth_confidence(want, dist, torch.tensor([40])))
+    torch.testing.assert_close(run_model(model, rgb, pts, K, max_side=(32, 32))["depth"], runs[32]["depth"])
 
 
 @REAL
@@ -122,8 +150,16 @@ def test_cli_max_side_values(tiny_checkpoint, tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             main(["eval", "--data", "synthetic", "--samples", "1", "--max-side", bad, "--out", str(tmp_path)])
         assert e.value.code == 2
-        assert f"argument --max-side: '{bad}': expected 'auto', 0 (full size) or an integer >= 8" in \
-            capsys.readouterr().err
+        assert f"argument --max-side: '{bad}': expected 'auto', 0 or 'full' (full size), an integer >= 8, or a " \
+            "comma-separated list" in capsys.readouterr().err
+
+
+def test_cli_max_side_lists():
+    from pointfusion.cli_args import _max_side_arg
+
+    assert _max_side_arg("auto") == "auto" and _max_side_arg("0") == 0 and _max_side_arg("full") == 0
+    assert _max_side_arg("96") == 96
+    assert _max_side_arg("auto,full") == ("auto", 0) and _max_side_arg("auto, 256,0") == ("auto", 256, 0)
 
 
 def test_the_correction_fades_out_at_the_points():

@@ -361,7 +361,7 @@ def test_predict_max_side_returns_the_input_size(tiny_checkpoint):
     small = pointfusion.predict(rgb, pts, K, checkpoint=tiny_checkpoint, device="cpu", max_side=80)
     assert small.depth.shape == small.confidence.shape == (480, 640)
     assert np.isfinite(small.depth).all() and (small.depth > 0).all()
-    with pytest.raises(ValueError, match="max_side must be .auto., an integer >= 8"):
+    with pytest.raises(ValueError, match="max_side must be .auto., an integer >= 8, None / 0 for full size, or a list"):
         pointfusion.predict(rgb, pts, K, checkpoint=tiny_checkpoint, device="cpu", max_side=3)
 
 
