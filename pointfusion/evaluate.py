@@ -23,11 +23,13 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence, Union
+from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
 from torch import Tensor, nn
+
+from .resolution import DEFAULT_SIDES
 
 __all__ = ["DEFAULT_COUNTS", "DEFAULT_PATTERNS", "open_frames", "evaluate", "markdown_report", "plot_rmse",
            "write_report", "KittiLidarHoldout"]
@@ -191,7 +193,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
              patterns: Sequence[str] = DEFAULT_PATTERNS, baselines: Optional[Sequence[str]] = None,
              protocol: str = "nyu", seed: int = 0, device: Optional[torch.device] = None,
              model_name: str = "pointfusion", progress: bool = False,
-             max_side: Union[int, str, None] = "auto") -> dict:
+             max_side=DEFAULT_SIDES) -> dict:
     """Runs the sweep.
 
     Args:
@@ -205,9 +207,10 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         device: where the model runs (default: the model's device).
         model_name: the model's row name in the results.
         progress: print one line per frame to stderr.
-        max_side: the model's working resolution, as :func:`pointfusion.predict` takes it (default ``"auto"``: the
-            side the checkpoint was trained at, so that the sweep measures what ``predict`` gives; None: full
-            size). See :func:`pointfusion.inference.run_model`.
+        max_side: the model's working resolution(s), as :func:`pointfusion.predict` takes it (default
+            :data:`pointfusion.resolution.DEFAULT_SIDES`, predict's, so that the sweep measures what ``predict``
+            gives; ``"auto"``: the side the checkpoint was trained at; None: full size). See
+            :func:`pointfusion.inference.run_model`.
 
     Returns:
         dict with ``protocol``, ``units``, ``frames``, ``counts``, ``patterns``, ``methods``, ``seconds`` (per method,

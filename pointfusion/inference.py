@@ -7,10 +7,12 @@ integer coordinates (subtract 0.5 from cx, cy given in COLMAP's convention). Any
 internally and crops back). The depth comes back in the points' unit (metres with no points: the model then
 predicts from the image alone).
 
-Large images: the model runs at a working resolution whose longer side is at most ``max_side`` pixels. The
-default, ``"auto"``, is the longer side of the images the checkpoint was trained on (the scale its convolutions
-learnt; :data:`DEFAULT_MAX_SIDE` for a model that does not record it): on the real frames of docs/results.md this
-measured better than full resolution, and it is much cheaper. Back at the input size (:func:`run_model`), the fill
+Large images: the model runs at a working resolution whose longer side is at most ``max_side`` pixels, or at several
+(a list of sides), the depths averaged in log. ``"auto"`` is the longer side of the images the checkpoint was
+trained on (the scale its convolutions learnt; :data:`DEFAULT_MAX_SIDE` for a model that does not record it). The
+default, :data:`DEFAULT_SIDES` (``"auto"`` and full size), measured better on the real frames of docs/results.md
+than either alone: the trained side sees the points as sparse as in training, the full size keeps the image's
+detail (far and small structures). Back at the input size (:func:`run_model`), the fill
 model's correction (log depth minus log fill) is upsampled and applied to the fill computed at full resolution, so
 the points' detail is kept; other models' depth is upsampled. Both upsamplings are joint bilateral, guided by the
 full-resolution image (:func:`upsample_depth`), which keeps edges on colour edges. The working resolution's
@@ -36,12 +38,12 @@ from torch import Tensor, nn
 
 from . import checkpoint as ckpt
 from . import ops
-from .resolution import (DEFAULT_MAX_SIDE, area_intrinsics, check_max_side, upsample_depth, working_side,
+from .resolution import (DEFAULT_MAX_SIDE, DEFAULT_SIDES, area_intrinsics, check_max_side, upsample_depth, working_side,
                          working_sides, working_size)
 
 __all__ = ["Prediction", "predict", "run_model", "working_side", "working_sides", "depth_confidence", "load_model",
-           "checkpoint_path", "SHIPPED", "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "InputWarning",
-           "check_intrinsics"]
+           "checkpoint_path", "SHIPPED", "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "DEFAULT_SIDES",
+           "InputWarning", "check_intrinsics"]
 
 
 class InputWarning(UserWarning):
@@ -295,7 +297,7 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor
 
 @torch.no_grad()
 def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor, *,
-              max_side="auto", lengths: Optional[Tensor] = None) -> dict:
+              max_side=DEFAULT_SIDES, lengths: Optional[Tensor] = None) -> dict:
     """A Point-Fusion model at its working resolution, the result back at the input's.
 
     The image is area-downsampled so that its longer side is :func:`working_side` (the intrinsics with it) and
@@ -312,7 +314,8 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
         model: :class:`pointfusion.models.PointFusion` (or a module with its forward and outputs).
         rgb: [B, 3, H, W] float in [0, 1]. points: [B, N, 3] camera frame. intrinsics: [B, 3, 3] or [3, 3].
         max_side: ``"auto"`` (the side the checkpoint was trained at, ``model.trained_image_size``, else
-            :data:`DEFAULT_MAX_SIDE`), an integer >= 8, None / 0 (full size), or a tuple / list of those.
+            :data:`DEFAULT_MAX_SIDE`), an integer >= 8, None / 0 (full size), or a tuple / list of those (default
+            :data:`DEFAULT_SIDES`: ``"auto"`` and full size).
         lengths: optional int64 [B], valid points per sample.
 
     Returns:
@@ -373,7 +376,7 @@ def _depth_at(model: nn.Module, side: Optional[int], rgb: Tensor, points: Tensor
 
 @torch.no_grad()
 def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = None,
-            device: Union[str, torch.device, None] = None, max_side="auto",
+            device: Union[str, torch.device, None] = None, max_side=DEFAULT_SIDES,
             progress: Optional[Callable[[str], None]] = None) -> Prediction:
     """Dense depth for one image from sparse 3D points.
 
@@ -386,8 +389,8 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
         device: default CUDA when available, else the CPU. The model is cached between calls.
         max_side: the model runs on the image resized so that its longer side is at most this: ``"auto"`` (the
             side the checkpoint was trained at), an integer >= 8, None / 0 (full size), or a tuple / list of those
-            (the model runs at each, the depths are averaged in log); the result comes back to H x W as
-            :func:`run_model` says.
+            (the model runs at each, the depths are averaged in log; default :data:`DEFAULT_SIDES`, ``"auto"`` and
+            full size); the result comes back to H x W as :func:`run_model` says.
         progress: called with a short message at each stage (e.g. ``print``), for long runs.
 
     Returns:
@@ -428,8 +431,9 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     sides = working_sides(model, max_side)
     at = [f"{w}x{h}" for h, w in ((H, W) if not side or max(H, W) <= side else working_size(H, W, side)
                                   for side in sides)]
-    note(f"model at {' and '.join(dict.fromkeys(at))} (input {W}x{H}, max side {max_side}), {int(usable.sum())} "
-         "points")
+    shown = ",".join("full" if not v else str(v) for v in (max_side if isinstance(max_side, (tuple, list))
+                                                           else (max_side,)))
+    note(f"model at {' and '.join(dict.fromkeys(at))} (input {W}x{H}, max side {shown}), {int(usable.sum())} points")
     t0 = time.perf_counter()
     out = run_model(model, img[None].to(dev), pts[None].to(dev), K[None].to(dev), max_side=max_side)
     depth, conf = out["depth"][0, 0].float().cpu(), out["confidence"][0, 0].float().cpu()

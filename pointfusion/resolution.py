@@ -11,13 +11,23 @@ from typing import Optional, Tuple, Union
 import torch
 from torch import Tensor, nn
 
-__all__ = ["DEFAULT_MAX_SIDE", "check_max_side", "working_side", "working_sides", "working_size", "area_intrinsics",
-           "upsample_depth"]
+__all__ = ["DEFAULT_MAX_SIDE", "DEFAULT_SIDES", "check_max_side", "working_side", "working_sides", "working_size",
+           "area_intrinsics", "upsample_depth"]
 
 DEFAULT_MAX_SIDE = 320
 """Working resolution (longer side, pixels) of ``max_side="auto"`` for a model that does not record the size it was
 trained at (:func:`pointfusion.load_model` records it as ``model.trained_image_size``); see
 :mod:`pointfusion.inference`."""
+
+
+DEFAULT_SIDES = ("auto", None)
+"""The default ``max_side`` of :func:`pointfusion.predict`, :func:`pointfusion.inference.run_model` and
+``pointfusion eval`` (CLI: ``--max-side auto,full``): the model runs at the side it was trained at and at the
+input's size, and the two depths are averaged in log (for the fill model: the fill times exp of the mean of the two
+corrections). Measured on the shipped small model (docs/results.md, session 7): against ``"auto"`` alone the mean
+RMSE over the four real RGB-D sets went from 7.7% to 9.6% below linear interpolation (4.2% to 6.5% at 200 points) and
+the model beat the fill in 28 of 32 cells instead of 24; at 2000 points it beats the fill on every set. The full-size
+run costs more (on the CPU about 0.5 s more at 640 x 480) and is a little worse with few points (32)."""
 
 
 def check_max_side(max_side, who: str) -> None:

@@ -366,6 +366,17 @@ def test_predict_max_side_returns_the_input_size(tiny_checkpoint):
 
 
 def test_cli_default_max_side_matches_the_library():
-    from pointfusion.inference import DEFAULT_MAX_SIDE
+    import inspect
+
+    from pointfusion.evaluate import evaluate
+    from pointfusion.inference import DEFAULT_MAX_SIDE, DEFAULT_SIDES, run_model
 
     assert cli._DEFAULT_MAX_SIDE == DEFAULT_MAX_SIDE
+    # predict, eval and the library run the model at the same sides by default ("auto" and full size)
+    want = tuple(0 if side is None else side for side in DEFAULT_SIDES)
+    for command in ("predict", "eval"):
+        args = cli.build_parser().parse_args([command] + (["--image", "x.png", "--points", "p.npy"]
+                                                          if command == "predict" else []))
+        assert args.max_side == want, command
+    for fn in (pointfusion.predict, run_model, evaluate):
+        assert inspect.signature(fn).parameters["max_side"].default == DEFAULT_SIDES
