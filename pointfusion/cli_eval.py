@@ -38,9 +38,9 @@ def add_eval_parser(sub) -> None:
     e.add_argument("--device", help="model device (default CUDA when available)")
     e.add_argument("--out", default="eval_out", help="output folder (default eval_out)")
     e.add_argument("--progress", action="store_true", help="one line per frame on stderr")
-    e.add_argument("--max-side", dest="max_side", type=_max_side_arg, default="auto,full",
-                   help="the model's working resolution(s), as for predict (default auto,full: the side the "
-                        "checkpoint was trained at and full size, averaged; auto alone; 0 or full = full size)")
+    e.add_argument("--max-side", dest="max_side", type=_max_side_arg, default="auto,640",
+                   help="the model's working resolution(s), as for predict (default auto,640: the side the "
+                        "checkpoint was trained at and 640 px, averaged; auto alone; 0 or full = full size)")
     e.set_defaults(func=_eval)
 
 

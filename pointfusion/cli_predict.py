@@ -28,11 +28,11 @@ def add_predict_parser(sub) -> None:
     p.add_argument("--depth-intrinsics", dest="depth_intrinsics",
                    help="sparse depth map of another camera/resolution than --image (ARKit 256x192 beside "
                         "1920x1440): its intrinsics; by default --intrinsics scaled to its size (same aspect ratio)")
-    p.add_argument("--max-side", dest="max_side", type=_max_side_arg, default="auto,full",
+    p.add_argument("--max-side", dest="max_side", type=_max_side_arg, default="auto,640",
                    help="the model runs with the image's longer side at most this many pixels and the result is "
                         "upsampled back edge-preserving; a comma-separated list runs it at each and averages the "
                         "depths in log; auto: the side the checkpoint was trained at "
-                        f"(else {_DEFAULT_MAX_SIDE}); 0 or full = full size; default auto,full")
+                        f"(else {_DEFAULT_MAX_SIDE}); 0 or full = full size; default auto,640")
     p.add_argument("--colmap-image", dest="colmap_image", help="image name in the COLMAP model (default: --image's "
                                                                "file name)")
     p.add_argument("--calib", help="KITTI calibration file for a velodyne .bin (its P2 gives the intrinsics)")

@@ -10,8 +10,8 @@ predicts from the image alone).
 Large images: the model runs at a working resolution whose longer side is at most ``max_side`` pixels, or at several
 (a list of sides), the depths averaged in log. ``"auto"`` is the longer side of the images the checkpoint was
 trained on (the scale its convolutions learnt; :data:`DEFAULT_MAX_SIDE` for a model that does not record it). The
-default, :data:`DEFAULT_SIDES` (``"auto"`` and full size), measured better on the real frames of docs/results.md
-than either alone: the trained side sees the points as sparse as in training, the full size keeps the image's
+default, :data:`DEFAULT_SIDES` (``"auto"`` and 640 px), measured better on the real frames of docs/results.md
+than either alone: the trained side sees the points as sparse as in training, the larger run keeps the image's
 detail (far and small structures). Back at the input size (:func:`run_model`), the fill
 model's correction (log depth minus log fill) is upsampled and applied to the fill computed at full resolution, so
 the points' detail is kept; other models' depth is upsampled. Both upsamplings are joint bilateral, guided by the
@@ -315,7 +315,7 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
         rgb: [B, 3, H, W] float in [0, 1]. points: [B, N, 3] camera frame. intrinsics: [B, 3, 3] or [3, 3].
         max_side: ``"auto"`` (the side the checkpoint was trained at, ``model.trained_image_size``, else
             :data:`DEFAULT_MAX_SIDE`), an integer >= 8, None / 0 (full size), or a tuple / list of those (default
-            :data:`DEFAULT_SIDES`: ``"auto"`` and full size).
+            :data:`DEFAULT_SIDES`: ``"auto"`` and 640 px).
         lengths: optional int64 [B], valid points per sample.
 
     Returns:
@@ -390,7 +390,7 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
         max_side: the model runs on the image resized so that its longer side is at most this: ``"auto"`` (the
             side the checkpoint was trained at), an integer >= 8, None / 0 (full size), or a tuple / list of those
             (the model runs at each, the depths are averaged in log; default :data:`DEFAULT_SIDES`, ``"auto"`` and
-            full size); the result comes back to H x W as :func:`run_model` says.
+            640 px); the result comes back to H x W as :func:`run_model` says.
         progress: called with a short message at each stage (e.g. ``print``), for long runs.
 
     Returns:

@@ -20,14 +20,16 @@ trained at (:func:`pointfusion.load_model` records it as ``model.trained_image_s
 :mod:`pointfusion.inference`."""
 
 
-DEFAULT_SIDES = ("auto", None)
+DEFAULT_SIDES = ("auto", 640)
 """The default ``max_side`` of :func:`pointfusion.predict`, :func:`pointfusion.inference.run_model` and
-``pointfusion eval`` (CLI: ``--max-side auto,full``): the model runs at the side it was trained at and at the
-input's size, and the two depths are averaged in log (for the fill model: the fill times exp of the mean of the two
-corrections). Measured on the shipped small model (docs/results.md, session 7): against ``"auto"`` alone the mean
-RMSE over the four real RGB-D sets went from 7.7% to 9.6% below linear interpolation (4.2% to 6.5% at 200 points) and
-the model beat the fill in 28 of 32 cells instead of 24; at 2000 points it beats the fill on every set. The full-size
-run costs more (on the CPU about 0.5 s more at 640 x 480) and is a little worse with few points (32)."""
+``pointfusion eval`` (CLI: ``--max-side auto,640``): the model runs at the side it was trained at and with the
+longer side at 640 px (full size for VGA frames and anything smaller), and the two depths are averaged in log (for
+the fill model: the fill times exp of the mean of the two corrections). The trained side sees the points as sparse
+as in training; the larger run keeps the image's detail (far and small structures). Measured on the shipped small
+model (docs/results.md, session 7): against ``"auto"`` alone the mean RMSE over the four real RGB-D sets (640 x 480)
+went from 7.7% to 9.6% below linear interpolation (4.2% to 6.5% at 200 points), the model beat the fill in 28 of 32
+cells instead of 24, and at 2000 points on every set; it is a little worse with 32 points. The second run is capped
+at 640 px because a full-size run of a 1920 x 1440 image takes ~17 s and 2 GB on one CPU thread."""
 
 
 def check_max_side(max_side, who: str) -> None:

@@ -27,7 +27,7 @@ from pointfusion.training.data import mix_seed
 
 
 @torch.no_grad()
-def checks(model, frame, pts: torch.Tensor, device, max_side=("auto", None)) -> dict:
+def checks(model, frame, pts: torch.Tensor, device, max_side=("auto", 640)) -> dict:
     rgb = frame["rgb"][None].to(device)
     K = frame["intrinsics"].float()[None].to(device)
     gt = frame["depth"].float()[None].to(device)
@@ -76,8 +76,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--points", type=int, default=200)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--max-side", default="auto,full", type=_max_side_arg,
-                    help="the model's working resolution(s), as for pointfusion eval (default auto,full)")
+    ap.add_argument("--max-side", default="auto,640", type=_max_side_arg,
+                    help="the model's working resolution(s), as for pointfusion eval (default auto,640)")
     ap.add_argument("--out")
     a = ap.parse_args()
     frames, _ = open_frames(a.data, samples=a.samples, depth_scale=a.depth_scale, intrinsics=a.intrinsics)
