@@ -338,7 +338,9 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     lens = None if lengths is None else lengths.to(where)
     proj = ops.project_points(pts, Kd, (H, W), lengths=lens)
     dense = ops.densify_uv(proj.uv, proj.depth, (H, W), sectors=getattr(config, "fill_sectors", 4), lengths=lens)
-    depths = [_depth_at(model, side, rgb, points, K, kw, dense, is_fill) for side in runs]
+    # with several runs the full-size one's correction fades out near the points too, as the others' do (else with
+    # dense points it corrects pixels that the fill already gets right)
+    depths = [_depth_at(model, side, rgb, points, K, kw, dense, is_fill, fade=len(runs) > 1) for side in runs]
     if len(depths) == 1:
         depth = depths[0]
     else:  # the geometric mean: the fill model's corrections are averaged in log depth
@@ -350,27 +352,37 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
 
 
 def _depth_at(model: nn.Module, side: Optional[int], rgb: Tensor, points: Tensor, K: Tensor, kw: dict, dense,
-              is_fill: bool) -> Tensor:
+              is_fill: bool, fade: bool = False) -> Tensor:
     """One run of :func:`run_model`: the model at working side ``side`` (None: at the input's size, on its device),
-    the depth brought back to the input's size on the CPU. ``dense``: ops.densify's result at the input's size."""
+    the depth brought back to the input's size on the CPU; the fill model's correction applied to ``dense``
+    (ops.densify's result at the input's size), faded out within :data:`CORRECTION_FADE` of this run's pixels of
+    each point. A run at the input's size gives the model's depth as it is, unless ``fade``."""
     B, _, H, W = rgb.shape
     if side is None:
-        return model(rgb, points, K, **kw)["depth"].float()
-    h, w = working_size(H, W, side)
-    rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
-    K_lo = torch.stack([area_intrinsics(k, w / W, h / H) for k in K])
-    out = model(rgb_lo, points, K_lo, **kw)
-    depth_lo = out["depth"].float().cpu()
-    fill_lo = out["fill"].float().cpu() if is_fill else None
-    rgb_lo, rgb = rgb_lo.float().cpu(), rgb.float().cpu()
+        depth = model(rgb, points, K, **kw)["depth"].float()
+        if not (fade and is_fill):
+            return depth
+        depth_lo, fill_lo, rgb_lo, w = depth.cpu(), dense.depth.float().cpu(), None, W
+    else:
+        h, w = working_size(H, W, side)
+        rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
+        K_lo = torch.stack([area_intrinsics(k, w / W, h / H) for k in K])
+        out = model(rgb_lo, points, K_lo, **kw)
+        depth_lo = out["depth"].float().cpu()
+        fill_lo = out["fill"].float().cpu() if is_fill else None
+        rgb_lo, rgb = rgb_lo.float().cpu(), rgb.float().cpu()
     depth = torch.empty(B, 1, H, W)
     for b in range(B):
         if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((dense.depth[b] > 0).all()):
-            corr = upsample_depth(torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0]), rgb_lo[b], rgb[b])
-            fade = (dense.distance[b, 0] * (w / W) / CORRECTION_FADE).clamp(max=1)  # in working pixels
-            depth[b, 0] = dense.depth[b, 0] * torch.exp(fade * corr)
-        else:  # the paper's network, or no point in this sample: the depth itself
+            corr = torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0])
+            if rgb_lo is not None:
+                corr = upsample_depth(corr, rgb_lo[b], rgb[b])
+            weight = (dense.distance[b, 0] * (w / W) / CORRECTION_FADE).clamp(max=1)  # in working pixels
+            depth[b, 0] = dense.depth[b, 0] * torch.exp(weight * corr)
+        elif rgb_lo is not None:  # the paper's network, or no point in this sample: the depth itself
             depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb[b])
+        else:
+            depth[b, 0] = depth_lo[b, 0]
     return depth
 
 

@@ -117,21 +117,26 @@ def test_working_side_auto_and_errors():
 
 
 def test_several_sides_give_the_geometric_mean_of_their_runs():
-    # the fill model's corrections are averaged in log depth; sides at or above the image's size run once
+    # the fill model's corrections are averaged in log depth; sides at or above the image's size run once; the
+    # full-size run's correction fades out near the points too (in its own pixels)
+    from pointfusion.inference import CORRECTION_FADE
+
     torch.manual_seed(0)
     model = PointFusion(width=0.125).eval()
     for net in model.nets:  # a nonzero correction
         torch.nn.init.normal_(net.refine[-1].weight, std=0.05)
     rgb, pts, K = _frame()
+    dense = ops.densify(pts, K, (48, 64), sectors=model.config.fill_sectors)
     runs = {side: run_model(model, rgb, pts, K, max_side=side) for side in (32, 48, None)}
     assert not torch.allclose(runs[32]["depth"], runs[None]["depth"])
-    for sides, parts in (((32, None), (32, None)), ((32, 64, 100, None), (32, None)), ([32, 48, 0], (32, 48, None))):
+    fade = (dense.distance / CORRECTION_FADE).clamp(max=1)
+    for sides, coarse in (((32, None), 32), ((32, 64, 100, None), 32), ([48, 0], 48)):
         out = run_model(model, rgb, pts, K, max_side=sides)
-        want = torch.stack([runs[p]["depth"].log() for p in parts]).mean(0).exp()
+        full = dense.depth * torch.exp(fade * torch.log(runs[None]["depth"] / dense.depth))
+        want = torch.stack([runs[coarse]["depth"].log(), full.log()]).mean(0).exp()
         torch.testing.assert_close(out["depth"], want)
         torch.testing.assert_close(out["fill"], runs[32]["fill"])
-        dist = ops.densify(pts, K, (48, 64), sectors=model.config.fill_sectors).distance
-        torch.testing.assert_close(out["confidence"], depth_confidence(want, dist, torch.tensor([40])))
+        torch.testing.assert_close(out["confidence"], depth_confidence(want, dense.distance, torch.tensor([40])))
     torch.testing.assert_close(run_model(model, rgb, pts, K, max_side=(32, 32))["depth"], runs[32]["depth"])
 
 
