@@ -27,7 +27,7 @@ longer side at 640 px (full size for VGA frames and anything smaller), and the t
 the fill model: the fill times exp of the mean of the two corrections). The trained side sees the points as sparse
 as in training; the larger run keeps the image's detail (far and small structures). Measured on the shipped small
 model (docs/results.md, session 7): against ``"auto"`` alone the mean RMSE over the four real RGB-D sets (640 x 480)
-went from 7.7% to 9.6% below linear interpolation (4.2% to 6.5% at 200 points), the model beat the fill in 28 of 32
+went from 7.7% to 9.5% below linear interpolation (4.2% to 6.5% at 200 points), the model beat the fill in 28 of 32
 cells instead of 24, and at 2000 points on every set; it is a little worse with 32 points. The second run is capped
 at 640 px because a full-size run of a 1920 x 1440 image takes ~17 s and 2 GB on one CPU thread."""
 
