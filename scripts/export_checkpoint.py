@@ -2,7 +2,7 @@
 state), cast to bf16 (default) and sharded under a size limit, with the SHA-256 index and the training config.
 
     python scripts/export_checkpoint.py RUN_OR_CHECKPOINT pointfusion/weights/pointfusion [--dtype bfloat16]
-        [--shard-mib 15] [--note "trained on ..."]
+        [--shard-mib 15]
 
 The copy loads with ``pointfusion.load_model(DST)`` (weights upcast to float32); the script prints the largest
 difference between the float32 and the exported model's depth on one synthetic frame, so the cost of the cast
