@@ -38,8 +38,9 @@ from torch import Tensor, nn
 
 from . import checkpoint as ckpt
 from . import ops
-from .resolution import (DEFAULT_MAX_SIDE, DEFAULT_SIDES, area_intrinsics, check_max_side, upsample_depth, working_side,
-                         working_sides, working_size)
+from .data.camera import resize_intrinsics
+from .resolution import (DEFAULT_MAX_SIDE, DEFAULT_SIDES, check_max_side, upsample_depth, working_side, working_sides,
+                         working_size)
 
 __all__ = ["Prediction", "predict", "run_model", "working_side", "working_sides", "depth_confidence", "load_model",
            "checkpoint_path", "SHIPPED", "default_checkpoint", "upsample_depth", "DEFAULT_MAX_SIDE", "DEFAULT_SIDES",
@@ -366,7 +367,7 @@ def _depth_at(model: nn.Module, side: Optional[int], rgb: Tensor, points: Tensor
     else:
         h, w = working_size(H, W, side)
         rgb_lo = F.interpolate(rgb, size=(h, w), mode="area")
-        K_lo = torch.stack([area_intrinsics(k, w / W, h / H) for k in K])
+        K_lo = resize_intrinsics(K, w / W, h / H)  # area resizing keeps the grid's outer edges
         out = model(rgb_lo, points, K_lo, **kw)
         depth_lo = out["depth"].float().cpu()
         fill_lo = out["fill"].float().cpu() if is_fill else None

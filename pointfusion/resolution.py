@@ -1,8 +1,9 @@
 """The working resolution of :func:`pointfusion.predict` and :func:`pointfusion.inference.run_model`: which longer
-side a model runs at (:func:`working_side`, ``max_side`` and :data:`DEFAULT_MAX_SIDE`), the size and intrinsics of an
-image brought there (:func:`working_size`, :func:`area_intrinsics`), and the way back to the input's resolution
-(:func:`upsample_depth`, joint bilateral). Why and when: the "Large images" paragraph of :mod:`pointfusion.inference`,
-which re-exports the public names.
+side(s) a model runs at (:func:`working_side`, :func:`working_sides`, ``max_side``, :data:`DEFAULT_MAX_SIDE` and
+:data:`DEFAULT_SIDES`), the size of an image brought there (:func:`working_size`; its intrinsics:
+:func:`pointfusion.data.resize_intrinsics`), and the way back to the input's resolution (:func:`upsample_depth`,
+joint bilateral). Why and when: the "Large images" paragraph of :mod:`pointfusion.inference`, which re-exports the
+public names.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 __all__ = ["DEFAULT_MAX_SIDE", "DEFAULT_SIDES", "check_max_side", "working_side", "working_sides", "working_size",
-           "area_intrinsics", "upsample_depth"]
+           "upsample_depth"]
 
 DEFAULT_MAX_SIDE = 320
 """Working resolution (longer side, pixels) of ``max_side="auto"`` for a model that does not record the size it was
@@ -75,18 +76,6 @@ def working_sides(model: nn.Module, max_side) -> Tuple[Optional[int], ...]:
     sides = max_side if isinstance(max_side, (tuple, list)) else (max_side,)
     check_max_side(max_side, "pointfusion.run_model")
     return tuple(dict.fromkeys(working_side(model, side) for side in sides))
-
-
-def area_intrinsics(K: Tensor, sx: float, sy: float) -> Tensor:
-    """``K`` [3, 3] of an image area-resized by ``sx`` (width) and ``sy`` (height): the grid's outer edges are kept,
-    so ``c' = (c + 0.5) s - 0.5`` and the focal lengths (and skew) scale with it."""
-    K2 = K.clone()
-    K2[0, 0] *= sx
-    K2[0, 1] *= sx
-    K2[1, 1] *= sy
-    K2[0, 2] = (K2[0, 2] + 0.5) * sx - 0.5
-    K2[1, 2] = (K2[1, 2] + 0.5) * sy - 0.5
-    return K2
 
 
 @torch.no_grad()
