@@ -329,9 +329,7 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     kw = {} if lengths is None else {"lengths": lengths}
     config = getattr(model, "config", None)
     is_fill = getattr(config, "prior", "none") == "fill"
-    # None: the model runs at the input's size
-    sides = working_sides(model, max_side)
-    runs = tuple(dict.fromkeys(side if side and max(H, W) > side else None for side in sides))
+    runs = working_sides(model, max_side, (H, W))  # None: at the input's size
     # the fill (and distance to the nearest point) at the input's size, as ops.densify computes it; the upsampled
     # runs and the confidence need it (and the number of points in the image); on the CPU where a run upsamples
     where = torch.device("cpu") if any(runs) else points.device
@@ -341,7 +339,9 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     dense = ops.densify_uv(proj.uv, proj.depth, (H, W), sectors=getattr(config, "fill_sectors", 4), lengths=lens)
     # with several runs the full-size one's correction fades out near the points too, as the others' do (else with
     # dense points it corrects pixels that the fill already gets right)
-    depths = [_depth_at(model, side, rgb, points, K, kw, dense, is_fill, fade=len(runs) > 1) for side in runs]
+    rgb_cpu = rgb.float().cpu() if any(runs) else None  # the upsampling's guide, copied once for every run
+    depths = [_depth_at(model, side, rgb, rgb_cpu, points, K, kw, dense, is_fill, fade=len(runs) > 1)
+              for side in runs]
     if len(depths) == 1:
         depth = depths[0]
     else:  # the geometric mean: the fill model's corrections are averaged in log depth
@@ -352,12 +352,13 @@ def run_model(model: nn.Module, rgb: Tensor, points: Tensor, intrinsics: Tensor,
     return result
 
 
-def _depth_at(model: nn.Module, side: Optional[int], rgb: Tensor, points: Tensor, K: Tensor, kw: dict, dense,
-              is_fill: bool, fade: bool = False) -> Tensor:
+def _depth_at(model: nn.Module, side: Optional[int], rgb: Tensor, rgb_cpu: Optional[Tensor], points: Tensor,
+              K: Tensor, kw: dict, dense, is_fill: bool, fade: bool = False) -> Tensor:
     """One run of :func:`run_model`: the model at working side ``side`` (None: at the input's size, on its device),
-    the depth brought back to the input's size on the CPU; the fill model's correction applied to ``dense``
-    (ops.densify's result at the input's size), faded out within :data:`CORRECTION_FADE` of this run's pixels of
-    each point. A run at the input's size gives the model's depth as it is, unless ``fade``."""
+    the depth brought back to the input's size on the CPU (``rgb_cpu``: ``rgb`` there, float32, the upsampling's
+    guide); the fill model's correction applied to ``dense`` (ops.densify's result at the input's size), faded out
+    within :data:`CORRECTION_FADE` of this run's pixels of each point. A run at the input's size gives the model's
+    depth as it is, unless ``fade``."""
     B, _, H, W = rgb.shape
     if side is None:
         depth = model(rgb, points, K, **kw)["depth"].float()
@@ -371,17 +372,17 @@ def _depth_at(model: nn.Module, side: Optional[int], rgb: Tensor, points: Tensor
         out = model(rgb_lo, points, K_lo, **kw)
         depth_lo = out["depth"].float().cpu()
         fill_lo = out["fill"].float().cpu() if is_fill else None
-        rgb_lo, rgb = rgb_lo.float().cpu(), rgb.float().cpu()
+        rgb_lo = rgb_lo.float().cpu()
     depth = torch.empty(B, 1, H, W)
     for b in range(B):
         if fill_lo is not None and bool((fill_lo[b] > 0).all()) and bool((dense.depth[b] > 0).all()):
             corr = torch.log(depth_lo[b, 0]) - torch.log(fill_lo[b, 0])
             if rgb_lo is not None:
-                corr = upsample_depth(corr, rgb_lo[b], rgb[b])
+                corr = upsample_depth(corr, rgb_lo[b], rgb_cpu[b])
             weight = (dense.distance[b, 0] * (w / W) / CORRECTION_FADE).clamp(max=1)  # in working pixels
             depth[b, 0] = dense.depth[b, 0] * torch.exp(weight * corr)
         elif rgb_lo is not None:  # the paper's network, or no point in this sample: the depth itself
-            depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb[b])
+            depth[b, 0] = upsample_depth(depth_lo[b, 0], rgb_lo[b], rgb_cpu[b])
         else:
             depth[b, 0] = depth_lo[b, 0]
     return depth
@@ -441,12 +442,11 @@ def predict(rgb, points, intrinsics, *, checkpoint: Union[str, Path, None] = Non
     dev = _device(device)
     model = _cached_model(checkpoint, dev)
     note = progress or (lambda msg: None)
-    sides = working_sides(model, max_side)
-    at = [f"{w}x{h}" for h, w in ((H, W) if not side or max(H, W) <= side else working_size(H, W, side)
-                                  for side in sides)]
+    at = [f"{w}x{h}" for h, w in ((H, W) if side is None else working_size(H, W, side)
+                                  for side in working_sides(model, max_side, (H, W)))]
     shown = ",".join("full" if not v else str(v) for v in (max_side if isinstance(max_side, (tuple, list))
                                                            else (max_side,)))
-    note(f"model at {' and '.join(dict.fromkeys(at))} (input {W}x{H}, max side {shown}), {int(usable.sum())} points")
+    note(f"model at {' and '.join(at)} (input {W}x{H}, max side {shown}), {int(usable.sum())} points")
     t0 = time.perf_counter()
     out = run_model(model, img[None].to(dev), pts[None].to(dev), K[None].to(dev), max_side=max_side)
     depth, conf = out["depth"][0, 0].float().cpu(), out["confidence"][0, 0].float().cpu()

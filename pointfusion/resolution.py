@@ -70,12 +70,16 @@ def working_side(model: nn.Module, max_side: Union[int, str, None]) -> Optional[
     return max_side or None
 
 
-def working_sides(model: nn.Module, max_side) -> Tuple[Optional[int], ...]:
+def working_sides(model: nn.Module, max_side, image_hw: Optional[Tuple[int, int]] = None) -> Tuple[Optional[int], ...]:
     """The working sides of ``max_side`` (one value or a list of them), each as :func:`working_side` gives it,
-    without repeats, in the given order."""
+    without repeats, in the given order. With ``image_hw`` (H, W), the runs of :func:`pointfusion.inference.run_model`
+    on such an image: a side at or above its longer side is None too (the model runs on the image as it is)."""
     sides = max_side if isinstance(max_side, (tuple, list)) else (max_side,)
     check_max_side(max_side, "pointfusion.run_model")
-    return tuple(dict.fromkeys(working_side(model, side) for side in sides))
+    runs = (working_side(model, side) for side in sides)
+    if image_hw is not None:
+        runs = (side if side and max(image_hw) > side else None for side in runs)
+    return tuple(dict.fromkeys(runs))
 
 
 @torch.no_grad()

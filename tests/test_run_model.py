@@ -114,6 +114,8 @@ def test_working_side_auto_and_errors():
     # one side per distinct working side, in order: "auto" is 128 here, 0 and None are both full size
     assert working_sides(model, "auto") == (128,)
     assert working_sides(model, [128, "auto", 0, None, 64]) == (128, None, 64)
+    # on an image: sides at or above its longer side run it as it is
+    assert working_sides(model, [128, "auto", 0, None, 64], (48, 100)) == (None, 64)
 
 
 def test_several_sides_give_the_geometric_mean_of_their_runs():
