@@ -115,11 +115,37 @@ def test_outdoor_has_sky_ground_and_far_depth():
     assert float(z.max()) > 30  # street scenes reach far
 
 
+def test_doorways_open_rooms_onto_deeper_space_and_keep_the_rest():
+    seeds = list(range(12))
+    closed = SyntheticScenes("indoor", SIZE, sensor_noise=False, holes=False).render(seeds)
+    scenes = SyntheticScenes("indoor", SIZE, sensor_noise=False, holes=False, doorways=1.0)
+    opened = scenes.render(seeds)
+    # the intrinsics and every draw outside the doorway's own generator are the same
+    assert torch.equal(opened["intrinsics"], closed["intrinsics"])
+    for b in range(len(seeds)):  # exact depth on the moved walls and the partition; still a closed volume
+        world, scene = _world_points(scenes, opened, b)
+        z = opened["depth_exact"][b, 0].double()
+        assert (_surface_distance(world, scene, "indoor") <= 1e-4 * z[z > 0] + 1e-4).all(), f"seed {b}"
+        size = torch.stack([scene["geo"][1, 1], scene["geo"][3, 2], scene["geo"][5, 3]])
+        assert ((scene["cam"] > 0) & (scene["cam"] < size)).all()
+    assert (opened["depth_exact"] > 0).all()
+    farther = (opened["depth_exact"] > 1.3 * closed["depth_exact"]).float().mean((1, 2, 3))
+    assert int((farther > 0.05).sum()) >= 3  # some views look through the opening
+    # doorways=0 is the scenes of before the option; 0.5 opens some rooms and leaves the others as they were
+    half = SyntheticScenes("indoor", SIZE, sensor_noise=False, holes=False, doorways=0.5).render(seeds)
+    same = [torch.equal(half["depth_exact"][b], closed["depth_exact"][b]) for b in range(len(seeds))]
+    assert 0 < sum(same) < len(seeds)
+    street = SyntheticScenes("outdoor", SIZE, doorways=1.0).render([3])  # streets have no rooms to open
+    assert torch.equal(street["depth"], SyntheticScenes("outdoor", SIZE).render([3])["depth"])
+
+
 def test_scene_options_and_errors():
     flat = SyntheticScenes("indoor", SIZE, max_objects=(0, 0, 0), shadows=False)
     assert flat.render([1])["rgb"].shape == (1, 3, *SIZE)
     with pytest.raises(ValueError, match="kind"):
         SyntheticScenes("space")
+    with pytest.raises(ValueError, match=r"doorways must be a probability in \[0, 1\], got 1.5"):
+        SyntheticScenes("indoor", SIZE, doorways=1.5)
     with pytest.raises(ValueError, match="seeds"):
         flat.render([-1])
     with pytest.raises(ValueError, match="generator and batch"):

@@ -164,6 +164,7 @@ def test_optimizer_and_rng_state_round_trip():
     ("batch_size=0", "batch_size must be >= 1"),
     ("data.image_size=1,2,3", "data.image_size must be a list of 2 values"),
     ("amp=fp8", "amp must be 'auto', 'bf16' or 'off'"),
+    ("data.doorways=2", r"data.doorways must be in \[0, 1\], got 2.0"),
     ("lr", "expected key=value"),
 ])
 def test_config_override_errors(override, match):

@@ -77,6 +77,9 @@ class SyntheticScenes:
             photo (tinted by its colour); with no photos those surfaces get value noise. The scene geometry and
             all other materials are the same either way, but a seed's image depends on the photos available,
             hence the default off.
+        doorways: probability that an indoor room opens through a doorway or a wide gap onto a space 1.5-6 m
+            deeper (far depth behind a near edge, as real indoor frames have). 0 (the default) gives exactly the
+            scenes of earlier versions; any value keeps every other draw of a seed the same.
 
     Speed at 228x304, batch 8, float32, torch 2.13 on the project's 2-core CPU machine, one torch thread, measured
     as CPU time per frame while other jobs shared the cores (``benchmarks/bench_data.py`` measures wall clock):
@@ -96,7 +99,7 @@ class SyntheticScenes:
                  device: Union[str, torch.device] = "cpu", shadows: bool = True,
                  fov_range: Tuple[float, float] = (45.0, 85.0), scale_range: Tuple[float, float] = (0.6, 1.6),
                  sensor_noise: bool = True, holes: bool = True, max_objects: Optional[Tuple[int, int, int]] = None,
-                 photo_textures=False):
+                 photo_textures=False, doorways: float = 0.0):
         if kind not in ("indoor", "outdoor"):
             raise ValueError(f"SyntheticScenes: kind must be 'indoor' or 'outdoor', got {kind!r}")
         H, W = (int(image_size[0]), int(image_size[1]))
@@ -108,7 +111,9 @@ class SyntheticScenes:
             raise ValueError(f"SyntheticScenes: scale_range must be positive and ordered, got {scale_range}")
         self.kind, self.image_size, self.device = kind, (H, W), torch.device(device)
         self.shadows, self.fov_range, self.scale_range = shadows, fov_range, scale_range
-        self.sensor_noise, self.holes = sensor_noise, holes
+        if not 0.0 <= doorways <= 1.0:
+            raise ValueError(f"SyntheticScenes: doorways must be a probability in [0, 1], got {doorways}")
+        self.sensor_noise, self.holes, self.doorways = sensor_noise, holes, float(doorways)
         self.max_objects = tuple(max_objects) if max_objects is not None else (
             (8, 3, 3) if kind == "indoor" else (18, 6, 4))
         if len(self.max_objects) != 3 or min(self.max_objects) < 0:
@@ -161,7 +166,8 @@ class SyntheticScenes:
     # ---- scene sampling (CPU, per image) ---------------------------------------------------------------------
     def _sample(self, seed: int) -> Dict[str, Tensor]:
         """The packed scene of one seed (float64 CPU tensors, see :func:`.scene_layout.sample_scene`)."""
-        return sample_scene(seed, self.kind, self.image_size, self.fov_range, self.scale_range, self.max_objects)
+        return sample_scene(seed, self.kind, self.image_size, self.fov_range, self.scale_range, self.max_objects,
+                            self.doorways if self.kind == "indoor" else 0.0)
 
     # ---- rendering (device, batched) -------------------------------------------------------------------------
     CHUNK_RAYS = 65536  # rays per chunk on the CPU (all images of the batch together)

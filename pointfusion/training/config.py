@@ -51,6 +51,8 @@ class DataConfig:
         patterns: point pattern -> weight; names of :data:`pointfusion.training.data.PATTERNS`.
         augment: the paper's augmentation (rotation, flip, window drop, colour jitter) on training samples.
         shadows: shadow rays in the renderer (about 2x slower on the CPU).
+        doorways: share of indoor scenes that open onto a deeper space (:class:`pointfusion.data.SyntheticScenes`);
+            0 renders the scenes of earlier versions.
         num_workers: DataLoader worker processes rendering training samples (0: in the training process).
         render_device: ``"cpu"`` (in the workers), or ``"train"``: render on the training device in the main
             process (fast on a GPU; then ``num_workers`` must be 0).
@@ -71,6 +73,7 @@ class DataConfig:
     patterns: Dict[str, float] = field(default_factory=lambda: {"uniform": 0.4, "sfm": 0.4, "lidar": 0.2})
     augment: bool = True
     shadows: bool = True
+    doorways: float = 0.0
     num_workers: int = 2
     render_device: str = "cpu"
     val_samples: int = 64
@@ -417,6 +420,7 @@ def _check_config(cfg: TrainConfig, source: str = "config") -> None:
     need(0.0 <= d.outdoor_fraction <= 1.0, "data.outdoor_fraction", "in [0, 1]", d.outdoor_fraction)
     need(all(s >= 8 for s in d.image_size), "data.image_size", "(H, W) with both >= 8", d.image_size)
     need(d.train_scenes >= 0, "data.train_scenes", ">= 0", d.train_scenes)
+    need(0.0 <= d.doorways <= 1.0, "data.doorways", "in [0, 1]", d.doorways)
     need(0 <= d.points_min <= d.points_max, "data.points_min/points_max", "0 <= min <= max",
          (d.points_min, d.points_max))
     need(0.0 <= d.zero_points_fraction <= 1.0, "data.zero_points_fraction", "in [0, 1]", d.zero_points_fraction)

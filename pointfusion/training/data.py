@@ -63,7 +63,7 @@ class _Scenes:
 
         if kind not in self._by_kind:
             self._by_kind[kind] = SyntheticScenes(kind, tuple(self.cfg.image_size), device=self.device,
-                                                  shadows=self.cfg.shadows)
+                                                  shadows=self.cfg.shadows, doorways=self.cfg.doorways)
         return self._by_kind[kind].render(list(seeds))
 
     def render_items(self, scenes: Sequence[int], split: str, salt: int) -> List[Dict[str, Tensor]]:

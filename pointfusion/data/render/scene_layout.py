@@ -4,7 +4,8 @@
 lights, camera pose, intrinsics and the camera/sensor "look" parameters). All draws come from one
 ``torch.Generator`` seeded with the image seed, in a fixed order, so an image never depends on its batch or the
 rendering device. Changing the order or number of draws changes every image of that seed: the training runs and
-tests rely on the current sequence.
+tests rely on the current sequence. Optional features (doorways) draw from a generator of their own, so turning
+them off gives the same images as before they existed.
 """
 from __future__ import annotations
 
@@ -132,7 +133,8 @@ def _look(g: torch.Generator, indoor: bool) -> Tensor:
 
 
 def sample_scene(seed: int, kind: str, image_size: Tuple[int, int], fov_range: Tuple[float, float],
-                 scale_range: Tuple[float, float], max_objects: Sequence[int]) -> Dict[str, Tensor]:
+                 scale_range: Tuple[float, float], max_objects: Sequence[int],
+                 doorways: float = 0.0) -> Dict[str, Tensor]:
     """The packed scene of one image (see :mod:`.slots`), float64 tensors on the CPU, from its seed alone.
 
     Args:
@@ -142,6 +144,8 @@ def sample_scene(seed: int, kind: str, image_size: Tuple[int, int], fov_range: T
         fov_range: horizontal field of view range, degrees.
         scale_range: global scene scale range (log-uniform; outdoor uses its square root).
         max_objects: (boxes, cylinders, spheres) slot counts.
+        doorways: probability that an indoor room opens onto a deeper space (:func:`_doorway`); its draws come
+            from a generator of their own (seeded from ``seed``), so the rest of the scene does not change.
 
     Returns:
         dict with ``cam`` [3], ``R`` [3, 3], ``geo`` [P, G], ``mats`` [P, M], ``lights`` [4, 8], ``ambient`` [3],
@@ -153,6 +157,8 @@ def sample_scene(seed: int, kind: str, image_size: Tuple[int, int], fov_range: T
     K = _intrinsics(g, image_size, fov_range)
     if kind == "indoor":
         scene = _sample_indoor(g, scale, max_objects)
+        if doorways > 0:
+            _doorway(torch.Generator().manual_seed(_DOORWAY_SALT + seed), scene, scale, max_objects, doorways)
     else:
         scene = _sample_outdoor(g, math.sqrt(scale), max_objects)
     scene["K"] = K
@@ -268,6 +274,63 @@ def _sample_indoor(g: torch.Generator, s: float, max_objects: Sequence[int]) -> 
         * _u(g, 0.9, 1.1, 3)
     return {"cam": cam, "R": R, "geo": geo, "mats": mats, "lights": lights, "ambient": ambient,
             "sky": torch.zeros(6, dtype=torch.float64)}
+
+
+_DOORWAY_SALT = 0x0D00_0000_0000  # the doorway generator's seed offset (any constant apart from the image seeds)
+
+
+def _doorway(g: torch.Generator, scene: Dict[str, Tensor], s: float, max_objects: Sequence[int], p: float) -> None:
+    """With probability ``p``, open one wall of the room in ``scene`` onto a space 1.5-6 m (times the scale) deeper.
+
+    Real indoor frames often look through a door or an open-plan gap at depth far beyond the nearest surfaces;
+    closed rooms never show that, and a model trained on them pulls such regions in. The wall (the one the camera
+    faces, 70% of the time) moves back by the new space's depth and is replaced at its old place by a partition
+    of up to three thin boxes (left, right, lintel) around an opening 0.8 m wide to most of the wall, 1.9 m high to
+    the ceiling. The room keeps spanning [0, size] on each axis (the renderer's convention), so moving the lower
+    wall shifts the camera, furniture and lights instead. The partition takes the first box slots (furniture
+    boxes beyond the slot count are dropped). Edits ``scene`` in place.
+    """
+    if float(torch.rand(1, generator=g)) >= p:
+        return
+    geo, cam, lights = scene["geo"], scene["cam"], scene["lights"]
+    size = [float(geo[1, 1]), float(geo[3, 2]), float(geo[5, 3])]  # the upper faces' centres hold the size
+    forward = scene["R"][:, 2]  # the camera's optical axis in the world
+    if float(torch.rand(1, generator=g)) < 0.7:
+        a = 0 if abs(float(forward[0])) > abs(float(forward[2])) else 2
+        upper = float(forward[a]) > 0
+    else:
+        a, upper = (0, 2)[_ui(g, 0, 1)], bool(_ui(g, 0, 1))
+    b = 2 - a  # the other horizontal axis: along the partition
+    depth = float(_u(g, 1.5, 6.0)) * s
+    wall = size[a] if upper else depth  # where the partition stands after the move
+    if not upper:  # the room must keep its lower corner at 0: move everything inside it by `depth`
+        cam[a] += depth
+        geo[6:, 1 + a] += depth * (geo[6:, 11] > 0)
+        lights[lights[:, 0] == 1, 1 + a] += depth
+    size[a] += depth
+    Lb, Ly = size[b], size[1]
+    width = float(_u(g, 0.8 * s, max(0.8 * s, 0.8 * Lb)))
+    centre = float(_u(g, width / 2, max(width / 2, Lb - width / 2)))
+    top = float(_u(g, 1.9 * s, Ly + 0.5 * s))  # above the ceiling: an opening of the room's full height
+    half_t = float(_u(g, 0.04, 0.12)) * s
+    pieces = []  # (start, end) along b, (bottom, top) in y
+    if centre - width / 2 > 0.05 * s:
+        pieces.append(((0.0, centre - width / 2), (0.0, Ly)))
+    if centre + width / 2 < Lb - 0.05 * s:
+        pieces.append(((centre + width / 2, Lb), (0.0, Ly)))
+    if top < Ly - 0.05 * s:
+        pieces.append(((centre - width / 2, centre + width / 2), (top, Ly)))
+    rows = []
+    for (b0, b1), (y0, y1) in pieces:
+        c, h = [0.0, (y0 + y1) / 2, 0.0], [half_t, (y1 - y0) / 2, half_t]
+        c[a], c[b], h[b] = wall, (b0 + b1) / 2, (b1 - b0) / 2
+        rows.append(geo_row(BOX, c, h))
+    # the environment's six faces for the new size, then the partition in the first box slots
+    geo[:6] = torch.stack(_room_faces(tuple(size)))
+    boxes = [geo[i] for i in range(6, 6 + max_objects[0]) if geo[i, 11] > 0]
+    kept = (rows + boxes)[:max_objects[0]]
+    inactive = geo_row(BOX, (0, -1e3, 0), (1e-3, 1e-3, 1e-3), active=0.0)
+    geo[6:6 + max_objects[0]] = torch.stack(kept + [inactive] * (max_objects[0] - len(kept)))
 
 
 # ---- outdoor: a street -------------------------------------------------------------------------------------------
