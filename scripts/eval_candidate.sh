@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Evaluates a candidate checkpoint on the CPU exactly as the shipped small model's table was made (README,
+# benchmarks/results/small_cpu_s7ft_*.json): model-only `pointfusion eval --no-baselines` with the default
+# --max-side on every set, the same frames, counts, patterns and seeds, merged with session 5's baseline rows
+# (benchmarks/results/small_cpu_s5_<set>.json) into benchmarks/results/<PREFIX><set>.json.
+# Needs the real frames in .gpu_data/ (see benchmarks/NOTES.md). One torch thread per set, JOBS sets at a time.
+# Usage: [ONLY="set ..."] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
+#   e.g. scripts/eval_candidate.sh runs/small_s8_192 small_cpu_s8a_ 1
+set -uo pipefail
+cd "$(dirname "$0")/.."
+CK=${1:?usage: scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]}
+PREFIX=${2:?prefix}
+JOBS=${3:-1}
+PY=${PYTHON:-.venv/bin/python}
+S=${DATA:-.gpu_data}
+L=runs/eval_${PREFIX%_}
+mkdir -p "$L"
+# the sets (as scripts/gpu_final.sh's table, with the counts of the session-5 runs)
+declare -A SETS
+SETS[tum_fr1_rpy]="--data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --samples 24"
+SETS[tum_fr2_desk]="--data rgbd:$S/slambook2_rgbd/ch7 --rgb-glob [0-9].png --depth-glob *_depth.png --depth-scale 5000 --intrinsics 520.9,521.0,325.1,249.7"
+SETS[nyulike]="--data rgbd:$S/slambook2_rgbd/ch5_rgbd --depth-scale 1000 --intrinsics 518.0,519.0,325.5,253.5"
+SETS[realsense]="--data rgbd:$S/ucn_demo_realsense --depth-scale 1000"
+SETS[synthetic]="--data synthetic --samples 16"
+SETS[kitti_val]="--data kitti-lidar:$S/kitti_object_lidar_pointpillars_demo/val"
+SETS[kitti_test]="--data kitti-lidar:$S/kitti_object_lidar_pointpillars_demo/test"
+run_set() {
+  local set=$1 P
+  case $set in
+    kitti*) P="--patterns scan --counts 32,200,500,2000" ;;
+    synthetic) P="--patterns uniform,sfm --counts 0,2,32,200,500,2000" ;;
+    *) P="--patterns uniform,sfm --counts 32,200,500,2000" ;;
+  esac
+  # shellcheck disable=SC2086
+  OMP_NUM_THREADS=1 "$PY" -m pointfusion eval --checkpoint "$CK" --no-baselines --device cpu ${SETS[$set]} $P \
+    --out "$L/$set" > "$L/$set.log" 2>&1 || { echo "eval_candidate: $set failed, see $L/$set.log"; return 1; }
+  "$PY" - "$L/$set/results.json" "benchmarks/results/small_cpu_s5_$set.json" "benchmarks/results/$PREFIX$set.json" \
+    "$CK" "$set" <<'PYEOF'
+import json, os, sys
+model_path, base_path, out_path, ck, name = sys.argv[1:]
+model, base = json.load(open(model_path)), json.load(open(base_path))
+if (model["frames"], model["counts"], model["patterns"]) != (base["frames"], base["counts"], base["patterns"]):
+    sys.exit(f"eval_candidate: {name}: frames/counts/patterns differ from the baselines {base_path}")
+out = json.loads(json.dumps(model))
+for m in [m for m in base["methods"] if m != "pointfusion"]:
+    out["methods"].append(m)
+    out["seconds"][m] = base["seconds"][m]
+    for p in out["patterns"]:
+        out["metrics"][p][m] = base["metrics"][p][m]
+out["note"] = (f"model rows `pointfusion eval --checkpoint {ck} --no-baselines` (scripts/eval_candidate.sh, default "
+               f"--max-side); the baseline rows are session 5's run of the same frames, counts, patterns and seeds")
+tmp = out_path + ".tmp"
+json.dump(out, open(tmp, "w"), indent=1)
+os.replace(tmp, out_path)
+PYEOF
+  echo "eval_candidate: $set done"
+}
+export -f run_set
+export CK PREFIX PY S L
+for set in ${ONLY:-${!SETS[@]}}; do echo "$set"; done | sort | xargs -P "$JOBS" -I{} bash -c "$(declare -p SETS); run_set {}"
