@@ -29,7 +29,15 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from . import data
+from .baselines import BASELINES
+from .checkpoint import atomic_write_text
+from .data._common import mix_seed
+from .inference import run_model, working_sides
+from .metrics import MetricAccumulator
 from .resolution import DEFAULT_SIDES
+from .training.config import DataConfig
+from .training.data import SyntheticFrames
 
 __all__ = ["DEFAULT_COUNTS", "DEFAULT_PATTERNS", "open_frames", "evaluate", "markdown_report", "plot_rmse",
            "write_report", "KittiLidarHoldout"]
@@ -71,9 +79,6 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
     """
     kind, _, arg = spec.partition(":")
     if kind == "synthetic":
-        from .training.config import DataConfig
-        from .training.data import SyntheticFrames
-
         if arg not in ("", "indoor", "outdoor", "mixed"):
             raise ValueError(f"pointfusion eval: --data {spec}: synthetic kind must be indoor, outdoor or mixed")
         cfg = DataConfig(kind=arg or "mixed", image_size=tuple(image_size))
@@ -81,8 +86,6 @@ def open_frames(spec: str, *, samples: Optional[int] = None, depth_scale: Option
     if not arg:
         raise ValueError(f"pointfusion eval: --data {spec!r}: expected synthetic, rgbd:FOLDER, nyu:PATH or "
                          "kitti:FOLDER")
-    from . import data
-
     rule = {"max_depth": max_depth, "invalid": tuple(invalid)}
     if kind == "tum" or (kind == "rgbd" and not (rgb_glob or depth_glob) and data.is_tum_folder(arg)):
         ds = data.TUMRGBD(arg, depth_scale=depth_scale, intrinsics=intrinsics, depth_intrinsics=depth_intrinsics,
@@ -131,9 +134,6 @@ class KittiLidarHoldout(torch.utils.data.Dataset):
         return len(self.ids)
 
     def __getitem__(self, i: int) -> dict:
-        from . import data
-        from .training.data import mix_seed
-
         fid = self.ids[i]
         rgb = torch.from_numpy(data.read_rgb(self.root / f"{fid}.png")).permute(2, 0, 1).float() / 255
         calib = data.read_kitti_calib(self.root / f"{fid}.txt")
@@ -162,9 +162,6 @@ class _Subset(torch.utils.data.Dataset):
 
 
 def _points(pattern: str, frame: dict, n: int, seed: int) -> Tensor:
-    from .data import draw_points
-    from .training.data import mix_seed
-
     gen = torch.Generator().manual_seed(seed)
     if pattern == "scan":
         if "points" not in frame:
@@ -173,7 +170,7 @@ def _points(pattern: str, frame: dict, n: int, seed: int) -> Tensor:
         if n >= scan.shape[0]:
             return scan.float()
         return scan[torch.randperm(scan.shape[0], generator=gen)[:n]].float()
-    return draw_points(pattern, frame, n, torch.Generator().manual_seed(mix_seed(seed, 1))).float()
+    return data.draw_points(pattern, frame, n, torch.Generator().manual_seed(mix_seed(seed, 1))).float()
 
 
 def _uvz(points: Tensor, K: Tensor) -> np.ndarray:
@@ -217,11 +214,6 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         total) and ``metrics[pattern][method][str(count)]`` = ``{rmse, mae, rel, delta1, n_images, n_na}`` (metrics
         None when the method had no answer on any frame).
     """
-    from .baselines import BASELINES
-    from .inference import working_sides
-    from .metrics import MetricAccumulator
-    from .training.data import mix_seed
-
     baselines, methods = _methods(model, baselines, protocol, model_name)
     if model is not None:
         working_sides(model, max_side)  # a bad max_side fails before the sweep
@@ -261,8 +253,6 @@ def _methods(model: Optional[nn.Module], baselines: Optional[Sequence[str]], pro
              model_name: str) -> tuple:
     """The argument checks of :func:`evaluate` (ValueError); returns (baselines, methods): the baseline names and
     every method's row name, the model's first."""
-    from .baselines import BASELINES
-
     if protocol not in ("nyu", "kitti"):
         raise ValueError(f"evaluate: protocol must be 'nyu' or 'kitti', got {protocol!r}")
     baselines = list(BASELINES) if baselines is None else list(baselines)
@@ -280,8 +270,6 @@ def _predictions(model: Optional[nn.Module], model_name: str, baselines: list, f
     """Every method's depth from one frame's points: yields (method, depth [1, 1, H, W] float32 on the CPU or None
     when the method has no answer, seconds it took), the model first (on ``frame["rgb"]``, ``pts`` [N, 3] and
     ``K`` [3, 3]), then each of ``baselines`` ((name, fill function) pairs) on the same points."""
-    from .inference import run_model
-
     if model is not None:
         t0 = time.perf_counter()
         out = run_model(model, frame["rgb"][None].to(device), pts[None].to(device), K[None].to(device),
@@ -298,8 +286,6 @@ def _predictions(model: Optional[nn.Module], model_name: str, baselines: list, f
 
 def _model_side(model: Optional[nn.Module], max_side):
     """The results' ``model_side``: the working side (a list for a multi-resolution run), None without a model."""
-    from .inference import working_sides
-
     if model is None:
         return None
     sides = working_sides(model, max_side)
@@ -402,8 +388,6 @@ def write_report(results: dict, out_dir, *, title: str = "Sparsity sweep") -> Di
     Returns:
         ``{"json": path, "markdown": path, "plot": path or None}``.
     """
-    from .checkpoint import atomic_write_text
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "results.json", json.dumps(results, indent=1) + "\n")

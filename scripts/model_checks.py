@@ -23,7 +23,7 @@ import pointfusion
 from pointfusion.cli_args import _max_side_arg
 from pointfusion.evaluate import _points, open_frames
 from pointfusion.inference import run_model
-from pointfusion.training.data import mix_seed
+from pointfusion.data._common import mix_seed
 
 
 @torch.no_grad()

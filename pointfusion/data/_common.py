@@ -1,4 +1,4 @@
-"""Shared helpers of ``pointfusion.data``: the format error type, atomic writes, optional imports."""
+"""Shared helpers of ``pointfusion.data``: the format error type, atomic writes, optional imports, seed mixing."""
 from __future__ import annotations
 
 import contextlib
@@ -12,7 +12,7 @@ import torch
 
 PathLike = Union[str, "os.PathLike[str]"]
 
-__all__ = ["DataFormatError", "atomic_write", "require", "as_numpy", "PathLike", "check_real_dtype"]
+__all__ = ["DataFormatError", "atomic_write", "require", "as_numpy", "PathLike", "check_real_dtype", "mix_seed"]
 
 
 class DataFormatError(ValueError):
@@ -92,3 +92,19 @@ def check_real_dtype(a: np.ndarray, path: PathLike, what: str) -> None:
     if a.dtype.kind not in "biuf":
         raise DataFormatError(path, f"{what} must hold real numbers, got dtype {a.dtype}"
                                     + (" (complex: which part is the depth?)" if a.dtype.kind == "c" else ""))
+
+
+_MASK64 = (1 << 64) - 1
+
+
+def mix_seed(*values: int) -> int:
+    """A 63-bit seed from integers (splitmix64 chained), for independent per-sample generators."""
+    x = 0x9E3779B97F4A7C15
+    for v in values:
+        x = (x ^ (int(v) & _MASK64)) & _MASK64
+        x = (x + 0x9E3779B97F4A7C15) & _MASK64
+        z = x
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+        x = z ^ (z >> 31)
+    return x >> 1

@@ -19,28 +19,13 @@ from typing import Dict, Iterator, List, Optional, Sequence
 import torch
 from torch import Tensor
 
+from ..data._common import mix_seed  # noqa: F401  (re-exported: the stream's seeds)
 from ..data.collate import pad_points
 from ..data.points import PATTERNS as PATTERN_NAMES, draw_points  # noqa: F401  (re-exported: the stream's draws)
 from .config import DataConfig
 
 __all__ = ["mix_seed", "SyntheticTrainingStream", "SyntheticFrames", "StreamBatchSampler", "collate_training_batch",
            "draw_points", "PATTERN_NAMES"]
-
-_MASK64 = (1 << 64) - 1
-
-
-def mix_seed(*values: int) -> int:
-    """A 63-bit seed from integers (splitmix64 chained), for independent per-sample generators."""
-    x = 0x9E3779B97F4A7C15
-    for v in values:
-        x = (x ^ (int(v) & _MASK64)) & _MASK64
-        x = (x + 0x9E3779B97F4A7C15) & _MASK64
-        z = x
-        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
-        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
-        x = z ^ (z >> 31)
-    return x >> 1
-
 
 def _generator(*values: int) -> torch.Generator:
     return torch.Generator().manual_seed(mix_seed(*values))
