@@ -26,6 +26,7 @@ V[refine_noguide]="--set model.guidance=false --set model.point_depth_feature=fa
 V[refine_nol1]="--set loss.l1=0"
 V[refine_s8]="--set model.fill_sectors=8"
 V[refine_lr2]="--set optim.lr=2e-3"
+V[refine_door]="--set data.doorways=0.5"
 
 IFS=, read -ra NAMES <<< "$VARIANTS"
 if [ "$PHASE" = train ] || [ "$PHASE" = all ]; then

@@ -23,13 +23,13 @@ ensure_cuda_build() {
 
 # train_small MINUTES HORIZON_SAMPLES: the small model (configs/small.toml, make demo's) into $L/small, from scratch
 # or, with env SMALL_INIT=CHECKPOINT, fine-tuned from that checkpoint's weights (seed SMALL_SEED, default 0: use
-# another than the checkpoint's run so that it sees new scenes); in the background (the caller waits); log in
-# $L/small.train.log.
+# another than the checkpoint's run so that it sees new scenes), env SMALL_EXTRA: more flags (e.g. "--set
+# data.doorways=0.5"); in the background (the caller waits); log in $L/small.train.log.
 train_small() {
   # shellcheck disable=SC2046
   "$PY" -m pointfusion train --config configs/small.toml --output-dir $L/small --max-minutes "$1" \
     $([ -n "${SMALL_INIT:-}" ] && echo --init-weights "$SMALL_INIT") --set seed="${SMALL_SEED:-0}" \
     --set data.render_device=train --set data.num_workers=0 --set data.image_size=228,304 --set batch_size=32 \
     --set data.shadows=true --set optim.horizon_samples="$2" --set validate=false --set progress=false \
-    --set tensorboard=false --set checkpoint.keep_last=1 > $L/small.train.log 2>&1 &
+    --set tensorboard=false --set checkpoint.keep_last=1 ${SMALL_EXTRA:-} > $L/small.train.log 2>&1 &
 }
