@@ -32,9 +32,11 @@ IFS=, read -ra NAMES <<< "$VARIANTS"
 if [ "$PHASE" = train ] || [ "$PHASE" = all ]; then
 ensure_cuda_build finish
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
-step "densify + model CUDA tests"
-timeout ${TEST_TIMEOUT:-150} "$PY" -m pytest -q -m cuda tests/test_densify.py tests/test_model.py > $L/test_densify.log 2>&1
-tail -4 $L/test_densify.log
+step "CUDA tests: ${TESTS:-densify + model}"  # env TESTS: the test files (default densify and the model)
+# shellcheck disable=SC2086
+timeout ${TEST_TIMEOUT:-150} "$PY" -m pytest -q -m cuda ${TESTS:-tests/test_densify.py tests/test_model.py} \
+  > $L/test_densify.log 2>&1
+tail -25 $L/test_densify.log
 [ -n "${SKIP_BENCH:-}" ] || {
 step "bench_densify"
 timeout 90 "$PY" benchmarks/bench_densify.py --device cuda --out $L > $L/bench_densify.log 2>&1 || echo "bench_densify failed"
