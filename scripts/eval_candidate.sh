@@ -15,17 +15,12 @@ PY=${PYTHON:-.venv/bin/python}
 S=${DATA:-.gpu_data}
 L=runs/eval_${PREFIX%_}
 mkdir -p "$L"
-# the sets (as scripts/gpu_final.sh's table, with the counts of the session-5 runs)
-declare -A SETS
-SETS[tum_fr1_rpy]="--data rgbd:$S/tum_fr1_rpy --depth-scale 5000 --samples 24"
-SETS[tum_fr2_desk]="--data rgbd:$S/slambook2_rgbd/ch7 --rgb-glob [0-9].png --depth-glob *_depth.png --depth-scale 5000 --intrinsics 520.9,521.0,325.1,249.7"
-SETS[nyulike]="--data rgbd:$S/slambook2_rgbd/ch5_rgbd --depth-scale 1000 --intrinsics 518.0,519.0,325.5,253.5"
-SETS[realsense]="--data rgbd:$S/ucn_demo_realsense --depth-scale 1000"
-SETS[synthetic]="--data synthetic --samples 16"
-SETS[kitti_val]="--data kitti-lidar:$S/kitti_object_lidar_pointpillars_demo/val"
-SETS[kitti_test]="--data kitti-lidar:$S/kitti_object_lidar_pointpillars_demo/test"
+# shellcheck source=scripts/eval_sets.sh
+. scripts/eval_sets.sh  # SETS[name]: the data flags of each set
+SETS[tum_fr1_rpy]+=" --samples 24"  # session 5's baselines are of its first 24 frames
 run_set() {
   local set=$1 P
+  set -f  # the globs of SETS are for pointfusion eval
   case $set in
     kitti*) P="--patterns scan --counts 32,200,500,2000" ;;
     synthetic) P="--patterns uniform,sfm --counts 0,2,32,200,500,2000" ;;
