@@ -1,7 +1,7 @@
 """The README's quality summary: RMSE in metres of the model / of linear interpolation of the same points (and the
 model's difference in %) per evaluation set, from the ``pointfusion eval`` results copied to
 benchmarks/results/<prefix><set>.json (default prefix ``quality_``, the 2026-12-13 sweep; the README's table is
-``--prefix small_cpu_s7ft_``, the shipped checkpoint's).
+``--prefix small_cpu_s8b_``, the shipped checkpoint's).
 
     python scripts/quality_summary.py [--prefix quality_] [--counts 2,32,200,500] [--model default] [--against linear]
 """
