@@ -32,7 +32,6 @@ from torch import Tensor, nn
 from . import data
 from .baselines import BASELINES
 from .checkpoint import atomic_write_text
-from .data._common import mix_seed
 from .inference import run_model, working_sides
 from .metrics import MetricAccumulator
 from .resolution import DEFAULT_SIDES
@@ -144,7 +143,7 @@ class KittiLidarHoldout(torch.utils.data.Dataset):
         pix = data.pixel_index(uv)
         inside = (z > 0) & (pix[:, 0] >= 0) & (pix[:, 0] < W) & (pix[:, 1] >= 0) & (pix[:, 1] < H)
         pts = pts[inside]
-        gen = torch.Generator().manual_seed(mix_seed(0x4B1, i))
+        gen = torch.Generator().manual_seed(data.mix_seed(0x4B1, i))
         held = torch.rand(len(pts), generator=gen) < self.holdout
         return {"rgb": rgb, "depth": data.points_to_depth(pts[held], K, (H, W))[None], "intrinsics": K,
                 "points": pts[~held], "name": fid}
@@ -170,7 +169,7 @@ def _points(pattern: str, frame: dict, n: int, seed: int) -> Tensor:
         if n >= scan.shape[0]:
             return scan.float()
         return scan[torch.randperm(scan.shape[0], generator=gen)[:n]].float()
-    return data.draw_points(pattern, frame, n, torch.Generator().manual_seed(mix_seed(seed, 1))).float()
+    return data.draw_points(pattern, frame, n, torch.Generator().manual_seed(data.mix_seed(seed, 1))).float()
 
 
 def _uvz(points: Tensor, K: Tensor) -> np.ndarray:
@@ -232,7 +231,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         K = frame["intrinsics"].float()
         for pi, pattern in enumerate(patterns):
             for n in counts:
-                pts = _points(pattern, frame, int(n), mix_seed(seed, i, pi, int(n)))
+                pts = _points(pattern, frame, int(n), data.mix_seed(seed, i, pi, int(n)))
                 runs = _predictions(model, model_name, [(b, BASELINES[b]) for b in baselines], frame, pts, K,
                                     tuple(gt.shape[-2:]), device, max_side)
                 for method, pred, dt in runs:

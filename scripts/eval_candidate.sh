@@ -32,16 +32,13 @@ run_set() {
   "$PY" - "$L/$set/results.json" "benchmarks/results/small_cpu_s5_$set.json" "benchmarks/results/$PREFIX$set.json" \
     "$CK" "$set" <<'PYEOF'
 import json, os, sys
+sys.path.insert(0, "scripts")
+from merge_eval import merge  # the same merge as scripts/merge_eval.py
+
 model_path, base_path, out_path, ck, name = sys.argv[1:]
 model, base = json.load(open(model_path)), json.load(open(base_path))
-if (model["frames"], model["counts"], model["patterns"]) != (base["frames"], base["counts"], base["patterns"]):
-    sys.exit(f"eval_candidate: {name}: frames/counts/patterns differ from the baselines {base_path}")
-out = json.loads(json.dumps(model))
-for m in [m for m in base["methods"] if m != "pointfusion"]:
-    out["methods"].append(m)
-    out["seconds"][m] = base["seconds"][m]
-    for p in out["patterns"]:
-        out["metrics"][p][m] = base["metrics"][p][m]
+base["methods"] = [m for m in base["methods"] if m != "pointfusion"]  # session 5's own model rows are not kept
+out = merge([("pointfusion", model), ("baselines", base)])  # exits when frames/counts/patterns differ
 out["note"] = (f"model rows `pointfusion eval --checkpoint {ck} --no-baselines` (scripts/eval_candidate.sh, default "
                f"--max-side); the baseline rows are session 5's run of the same frames, counts, patterns and seeds")
 tmp = out_path + ".tmp"

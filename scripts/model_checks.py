@@ -22,12 +22,12 @@ import torch
 import pointfusion
 from pointfusion.cli_args import _max_side_arg
 from pointfusion.evaluate import _points, open_frames
-from pointfusion.inference import run_model
-from pointfusion.data._common import mix_seed
+from pointfusion.inference import DEFAULT_SIDES, run_model
+from pointfusion.data import mix_seed
 
 
 @torch.no_grad()
-def checks(model, frame, pts: torch.Tensor, device, max_side=("auto", 640)) -> dict:
+def checks(model, frame, pts: torch.Tensor, device, max_side=DEFAULT_SIDES) -> dict:
     rgb = frame["rgb"][None].to(device)
     K = frame["intrinsics"].float()[None].to(device)
     gt = frame["depth"].float()[None].to(device)

@@ -12,7 +12,7 @@ raises :class:`DataFormatError` (a ``ValueError``) naming the file and the probl
 """
 from __future__ import annotations
 
-from ._common import DataFormatError
+from ._common import DataFormatError, mix_seed
 from .augment import Augmentation, color_jitter, hflip, rotate, window_drop
 from .camera import (backproject, crop_intrinsics, decompose_projection, depth_grid_intrinsics, depth_to_points,
                      make_intrinsics, pixel_index, points_to_depth, project, resample_to_camera, resize_intrinsics)
@@ -33,7 +33,7 @@ from .synthetic import SPLIT_SEED_BASE, SyntheticDataset, SyntheticScenes
 from .tum import TUM_INTRINSICS, TUMRGBD, associate, is_tum_folder, read_associations, read_tum_list
 
 __all__ = [
-    "DataFormatError",
+    "DataFormatError", "mix_seed",
     # camera / points
     "project", "backproject", "pixel_index", "depth_to_points", "points_to_depth", "crop_intrinsics",
     "resize_intrinsics", "make_intrinsics", "depth_grid_intrinsics", "resample_to_camera",

@@ -167,7 +167,7 @@ class SyntheticScenes:
     def _sample(self, seed: int) -> Dict[str, Tensor]:
         """The packed scene of one seed (float64 CPU tensors, see :func:`.scene_layout.sample_scene`)."""
         return sample_scene(seed, self.kind, self.image_size, self.fov_range, self.scale_range, self.max_objects,
-                            self.doorways if self.kind == "indoor" else 0.0)
+                            self.doorways)
 
     # ---- rendering (device, batched) -------------------------------------------------------------------------
     CHUNK_RAYS = 65536  # rays per chunk on the CPU (all images of the batch together)

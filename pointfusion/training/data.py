@@ -19,7 +19,7 @@ from typing import Dict, Iterator, List, Optional, Sequence
 import torch
 from torch import Tensor
 
-from ..data._common import mix_seed  # noqa: F401  (re-exported: the stream's seeds)
+from ..data import mix_seed  # noqa: F401  (re-exported: the stream's seeds)
 from ..data.collate import pad_points
 from ..data.points import PATTERNS as PATTERN_NAMES, draw_points  # noqa: F401  (re-exported: the stream's draws)
 from .config import DataConfig
