@@ -4,6 +4,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+import pointfusion
 from pointfusion.models import PointFusion, PointFusionConfig
 
 
@@ -347,3 +348,42 @@ def test_subset_for_the_3d_branch():
     sub, n = model._subset_3d(torch.tensor([10, 3, 4]), 10)
     assert sub.tolist() == [[0, 2, 5, 7], [0, 1, 2, 3], [0, 1, 2, 3]] and n.tolist() == [4, 3, 4]
     assert model._subset_3d(torch.tensor([3]), 4) == (None, model._subset_3d(torch.tensor([3]), 4)[1])
+
+
+def test_point_branch_spreads_the_subset_to_every_point():
+    """Beyond max_points_3d, every pixel with a point gets the 3D features of its nearest subset point; with the
+    subset being every point and spread the identity, the branch equals the plain path."""
+    torch.manual_seed(0)
+    branch = PointFusion(PointFusionConfig(width=0.25)).nets[0].points.eval()
+    C, H, W, N = branch.conv1.in_channels - 1, 12, 16, 40
+    feat = torch.rand(1, C, H, W)
+    pix = torch.randperm(H * W)[:N].view(1, N)                      # one point per pixel
+    xyz = torch.rand(1, N, 3)
+    logz = torch.rand(1, N)
+
+    def geometry(p):
+        return p.transpose(1, 2).contiguous(), pointfusion.ops.knn(p, p, branch.conv1.neighbors).idx
+
+    pos, idx = geometry(xyz)
+    n = torch.tensor([N])
+    with torch.no_grad():
+        plain = branch(feat, pix, pos, idx, n, logz)
+        ident = branch(feat, pix, pos, idx, n, logz, torch.arange(N).view(1, N), torch.arange(N).view(1, N))
+        assert torch.equal(plain, ident)
+        sub = torch.arange(0, N, 4).view(1, -1)                      # every 4th point
+        M = sub.shape[1]
+        pos_s, idx_s = geometry(xyz[:, ::4])
+        spread = pointfusion.ops.knn(xyz, xyz[:, ::4], 1).idx[..., 0]
+        out = branch(feat, pix, pos_s, idx_s, torch.tensor([M]), logz[:, ::4], sub, spread)
+        alone = branch(feat, pix[:, ::4], pos_s, idx_s, torch.tensor([M]), logz[:, ::4])
+    hit = torch.zeros(H * W, dtype=torch.bool)
+    hit[pix[0]] = True
+    has = out.abs().sum(1).flatten() > 0
+    assert torch.equal(has, hit)                                     # every point's pixel, and only those
+    assert (alone.abs().sum(1).flatten() > 0).sum() == M             # the subset alone covers M pixels
+    # a subset point keeps its own features; another point gets its nearest subset point's
+    flat, flat_alone = out.flatten(2)[0], alone.flatten(2)[0]
+    assert torch.equal(flat[:, pix[0, sub[0]]], flat_alone[:, pix[0, sub[0]]])
+    j = 1
+    assert torch.equal(flat[:, pix[0, j]], flat_alone[:, pix[0, 4 * spread[0, j]]])
+

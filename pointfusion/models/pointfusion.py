@@ -77,12 +77,18 @@ class PointBranch(nn.Module):
         self.act = nn.LeakyReLU(0.1, inplace=True)
 
     def forward(self, feat: Tensor, pix: Tensor, pos: Tensor, idx: Tensor, lengths: Tensor,
-                logz: Optional[Tensor] = None) -> Tensor:
-        x = ops.gather_from_image(feat, pix)                               # [B, C, N]
+                logz: Optional[Tensor] = None, sub: Optional[Tensor] = None,
+                spread: Optional[Tensor] = None) -> Tensor:
+        """``pix`` [B, N] every point's pixel; the convolutions run on the points ``sub`` [B, M] picks (all when
+        None; ``pos``, ``idx``, ``lengths``, ``logz`` are theirs) and point n gets the result of subset point
+        ``spread[b, n]`` (its nearest) before the scatter, so every pixel with a point gets 3D features."""
+        x = ops.gather_from_image(feat, pix if sub is None else torch.gather(pix, 1, sub))  # [B, C, M]
         if self.depth_feature:
-            x = torch.cat([x, logz.unsqueeze(1).to(x.dtype)], 1)           # [B, C + 1, N]
+            x = torch.cat([x, logz.unsqueeze(1).to(x.dtype)], 1)           # [B, C + 1, M]
         x = self.act(self.conv1(x, pos, idx=idx, lengths=lengths, support_lengths=lengths))
         x = self.act(self.conv2(x, pos, idx=idx, lengths=lengths, support_lengths=lengths))
+        if spread is not None:
+            x = torch.gather(x, 2, spread.unsqueeze(1).expand(-1, x.shape[1], -1))  # [B, C, N]
         return ops.scatter_to_image(x, pix, feat.shape[-2:], reduce="mean")  # [B, C, H, W], 0 where no point
 
 
@@ -124,12 +130,13 @@ class FusionNet(nn.Module):
                 nn.init.zeros_(head.bias)
 
     def forward(self, x: Tensor, prev_feat: Optional[Tensor], prev_logd: Optional[Tensor], pix: Optional[Tensor],
-                pos, idx, lengths, logz: Optional[Tensor] = None):
+                pos, idx, lengths, logz: Optional[Tensor] = None, sub: Optional[Tensor] = None,
+                spread: Optional[Tensor] = None):
         x = self.inp(x)
         # encoder
         e = self.branch_full(x) + upsample_stride(self.branch_half(x), x.shape[-2:])
         if self.points is not None and pix is not None:
-            e = e + self.points(x, pix, pos, idx, lengths, logz)
+            e = e + self.points(x, pix, pos, idx, lengths, logz, sub, spread)
         e = self.fuse(e) + x
         # confidence
         c = torch.sigmoid(self.confidence(e)) if self.confidence is not None else None
@@ -257,6 +264,11 @@ class PointFusion(nn.Module):
         sub, sub_lengths = self._subset_3d(lengths, pts.shape[1])
         pts3 = pts if sub is None else torch.gather(pts, 1, sub.unsqueeze(-1).expand(-1, -1, 3))
         pos, idx = self._point_geometry(pts3, sub_lengths)
+        # beyond the cap every point takes the 3D features of its nearest subset point (a subset point its own):
+        # scattered from the subset alone, most pixels with a point would lack the 3D features they always had in
+        # training, which cost 14% RMSE at 20k points at 640 px on TUM fr1/rpy (docs/results.md, session 9)
+        spread = None if sub is None else ops.knn(pts, pts3, 1, queries_lengths=lengths,
+                                                   points_lengths=sub_lengths).idx[..., 0].clamp_min(0)
         logz = torch.log((pts3[..., 2] / u).clamp_min(1e-6)) if self.config.point_depth_feature else None
 
         x = torch.cat([self.stem_sparse(sparse_in), self.stem_rgbd(torch.cat([rgb_p, sparse_in], 1))], 1)
@@ -277,10 +289,9 @@ class PointFusion(nn.Module):
                 prev_f_proj = None
             if self.uses_fill and self.config.guidance:
                 inp.append(guides[s].to(feats[s].dtype))
-            pix = projs[s].pix if sub is None else torch.gather(projs[s].pix, 1, sub)
             # logd is log(depth / unit) for the paper's network, the residual on log(fill / unit) for the fill model
-            f, logd, c = self.nets[s](torch.cat(inp, 1), prev_f_proj, prev_logd, pix if pts.shape[1] else None,
-                                      pos, idx, sub_lengths, logz)
+            f, logd, c = self.nets[s](torch.cat(inp, 1), prev_f_proj, prev_logd,
+                                      projs[s].pix if pts.shape[1] else None, pos, idx, sub_lengths, logz, sub, spread)
             out = logd if logfill[s] is None else logfill[s] + logd.float()
             out = out.clamp(-self.config.max_log_depth, self.config.max_log_depth)
             multiscale[s] = torch.exp(out.float()) * unit.view(B, 1, 1, 1)
