@@ -4,8 +4,10 @@
 # --max-side on every set, the same frames, counts, patterns and seeds, merged with session 5's baseline rows
 # (benchmarks/results/small_cpu_s5_<set>.json) into benchmarks/results/<PREFIX><set>.json.
 # Needs the real frames in .gpu_data/ (see benchmarks/NOTES.md). One torch thread per set, JOBS sets at a time.
-# Usage: [ONLY="set ..."] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
+# Usage: [ONLY="set ..."] [SIDES=192,640] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
 #   e.g. scripts/eval_candidate.sh runs/small_s8_192 small_cpu_s8a_ 1
+# SIDES: the model's --max-side instead of the default (e.g. a checkpoint trained at another size run at the sides
+# the shipped one runs at, to tell the training from the inference size).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 CK=${1:?usage: scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]}
@@ -26,6 +28,7 @@ run_set() {
     synthetic) P="--patterns uniform,sfm --counts 0,2,32,200,500,2000" ;;
     *) P="--patterns uniform,sfm --counts 32,200,500,2000" ;;
   esac
+  [ -n "${SIDES:-}" ] && P+=" --max-side $SIDES"
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=1 "$PY" -m pointfusion eval --checkpoint "$CK" --no-baselines --device cpu ${SETS[$set]} $P \
     --out "$L/$set" > "$L/$set.log" 2>&1 || { echo "eval_candidate: $set failed, see $L/$set.log"; return 1; }
@@ -39,8 +42,9 @@ model_path, base_path, out_path, ck, name = sys.argv[1:]
 model, base = json.load(open(model_path)), json.load(open(base_path))
 base["methods"] = [m for m in base["methods"] if m != "pointfusion"]  # session 5's own model rows are not kept
 out = merge([("pointfusion", model), ("baselines", base)])  # exits when frames/counts/patterns differ
-out["note"] = (f"model rows `pointfusion eval --checkpoint {ck} --no-baselines` (scripts/eval_candidate.sh, default "
-               f"--max-side); the baseline rows are session 5's run of the same frames, counts, patterns and seeds")
+sides = os.environ.get("SIDES") or "the default"
+out["note"] = (f"model rows `pointfusion eval --checkpoint {ck} --no-baselines` (scripts/eval_candidate.sh, --max-side "
+               f"{sides}); the baseline rows are session 5's run of the same frames, counts, patterns and seeds")
 tmp = out_path + ".tmp"
 json.dump(out, open(tmp, "w"), indent=1)
 os.replace(tmp, out_path)
@@ -48,5 +52,5 @@ PYEOF
   echo "eval_candidate: $set done"
 }
 export -f run_set
-export CK PREFIX PY S L
+export CK PREFIX PY S L SIDES
 for set in ${ONLY:-${!SETS[@]}}; do echo "$set"; done | sort | xargs -P "$JOBS" -I{} bash -c "$(declare -p SETS); run_set {}"
