@@ -220,8 +220,9 @@ def test_small_model_fits_one_synthetic_sample(preset, ratio):
     assert rmse[-1] < 0.75 * rmse[0], (rmse[0], rmse[-1])
 
 
-def test_compile_fullgraph():
-    model = small().eval()
+@pytest.mark.parametrize("cap", [4096, 8])  # 8: more points than the 3D branch takes (the spread to every point)
+def test_compile_fullgraph(cap):
+    model = perturb_depth_heads(small(max_points_3d=cap)).eval()
     K = camera(1, 32, 32)
     rgb, pts = torch.rand(1, 3, 32, 32), points_in_view(1, 20, K, 32, 32)
     eager = model(rgb, pts, K)["depth"]
