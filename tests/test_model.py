@@ -387,4 +387,3 @@ def test_point_branch_spreads_the_subset_to_every_point():
     assert torch.equal(flat[:, pix[0, sub[0]]], flat_alone[:, pix[0, sub[0]]])
     j = 1
     assert torch.equal(flat[:, pix[0, j]], flat_alone[:, pix[0, 4 * spread[0, j]]])
-
