@@ -1,11 +1,11 @@
 """Candidates side by side: the summary numbers the shipping decision uses, from benchmarks/results/<prefix><set>.json
-(scripts/eval_candidate.sh's output; the shipped model's is ``small_cpu_s7ft_``).
+(scripts/eval_candidate.sh's output; the shipped model's is ``small_cpu_s8b_``).
 
 Per prefix: the mean over the four real RGB-D sets' cells of the model's RMSE against linear interpolation's
 (all cells, and the 200-point cells), the cells below the fill, the synthetic split's mean against linear, and
 per cell which prefix is lowest.
 
-    python scripts/compare_candidates.py small_cpu_s7ft_ small_cpu_s8a_ small_cpu_s8b_
+    python scripts/compare_candidates.py small_cpu_s8b_ small_cpu_s9a_ small_cpu_s9a192_
 """
 from __future__ import annotations
 

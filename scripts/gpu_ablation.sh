@@ -18,7 +18,7 @@ L=/tmp/abl
 . "$(dirname "$0")/gpu_common.sh"  # cd to the root; PY, PHASE, step, ensure_cuda_build, train_small
 finish() { tar -czf "$OUT/ablation_${PHASE}_logs.tar.gz" -C $L --exclude='*.pt' . ; ls -la "$OUT"; }
 
-# the variants (alike in shape to gpu_final.sh's SETS table: data, no shared logic)
+# the variants (alike in shape to scripts/eval_sets.sh's SETS table: data, no shared logic)
 declare -A V
 V[paper]="--set model.preset=paper --set optim.schedule=paper --set optim.lr=1.2e-4 --set loss.l1=0 --set data.points_focus_fraction=0 --set data.points_max=1000 --set optim.grad_clip=0"
 V[refine]=""
