@@ -260,25 +260,35 @@ uniform points -0.1 / -1.5 / -3.6 / -6.8% RMSE at 32 / 200 / 500 / 2000, SfM-lik
 CONFIDENCE_WINDOW = 9
 """Side (pixels) of the window of :func:`depth_confidence`'s local log-depth spread."""
 CONFIDENCE_SCALE = 0.01
-"""Spread (log depth, about 1% of depth) at which :func:`depth_confidence` is 0.5 beside a point."""
+"""Spread plus floor (log depth, about 1% of depth) at which :func:`depth_confidence` is 0.5 beside a point."""
+CONFIDENCE_FLOOR = 0.003
+"""Log-depth spread every pixel is given on top of its own: a flat region is not certain far from the points."""
+CONFIDENCE_FAR_POWER = 3
+"""Exponent of the distance term of :func:`depth_confidence`: the error grows much faster with the distance to
+the points than with the local spread (chosen on the synthetic, RealSense, NYU-like and fr2/desk frames,
+docs/results.md, session 10)."""
 
 
 @torch.no_grad()
-def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor:
+def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor, *, floor: float = CONFIDENCE_FLOOR,
+                     far_power: float = CONFIDENCE_FAR_POWER) -> Tensor:
     """How far a predicted depth can be trusted, from where the error of depth completion lies: at depth edges,
     and far from the points.
 
     ``spread`` is the standard deviation of log(depth) in the :data:`CONFIDENCE_WINDOW` window around the pixel
     (large on and beside an edge, whose side the model may have got wrong), ``far`` = 1 + distance to the nearest
-    point / the points' mean spacing sqrt(H W / n); the confidence is ``1 / (1 + spread * far /``
-    :data:`CONFIDENCE_SCALE` ``)``. A sample without points has ``far`` = 1 + the image diagonal / sqrt(H W).
-    Measured with scripts/model_checks.py on 8 TUM fr1/rpy frames (docs/results.md, session 5): the more
-    confident half of the pixels has on average 0.46x / 0.22x / 0.12x the RMSE of the other half at 32 / 200 / 500
-    uniform points (the model's own blending gate, returned before: 0.79-0.94x).
+    point / the points' mean spacing sqrt(H W / n); the confidence is
+    ``1 / (1 + (spread + floor) * far ** far_power /`` :data:`CONFIDENCE_SCALE` ``)``. A sample without points
+    has ``far`` = 1 + the image diagonal / sqrt(H W). Measured with scripts/model_checks.py on 8 TUM fr1/rpy
+    frames and the shipped small model (docs/results.md, session 10): the more confident half of the pixels has on
+    average 0.47x / 0.25x / 0.14x the RMSE of the other half at 32 / 200 / 500 uniform points (0.61x / 0.37x /
+    0.21x on the worst frame; the former ``spread * far``: 0.55x / 0.25x / 0.14x, 0.71x on the worst frame at 32).
 
     Args:
         depth: [B, 1, H, W] positive. distance: [B, 1, H, W] pixels to the nearest point (inf without points).
         lengths: int64 [B] points per sample.
+        floor, far_power: default :data:`CONFIDENCE_FLOOR` and :data:`CONFIDENCE_FAR_POWER`
+            (scripts/confidence_study.py compares others).
 
     Returns:
         [B, 1, H, W] float32 in (0, 1].
@@ -293,7 +303,8 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor) -> Tensor
     spacing = (H * W / lengths.clamp_min(1).float()).sqrt().view(-1, 1, 1, 1).to(depth.device)
     dist = torch.where(torch.isfinite(distance), distance.float(), math.hypot(H, W))
     far = 1 + dist / spacing
-    return (1 / (1 + spread.float() * far / CONFIDENCE_SCALE)).float()
+    uncertainty = (spread.float() + floor) * far ** far_power
+    return (1 / (1 + uncertainty / CONFIDENCE_SCALE)).float()
 
 
 @torch.no_grad()

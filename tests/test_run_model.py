@@ -88,8 +88,11 @@ def test_confidence_is_low_at_edges_and_far_from_points():
     dist = ((xx - 10.0) ** 2 + (yy - 20.0) ** 2).sqrt()[None, None]  # one point at (10, 20)
     c = depth_confidence(depth, dist, torch.tensor([1]))
     assert c.shape == (1, 1, H, W) and bool(((c > 0) & (c <= 1)).all())
-    torch.testing.assert_close(c[..., :25], torch.ones(1, 1, H, 25))  # flat: no spread, fully confident
+    flat = c[0, 0, :, :25]                                        # no spread: only the distance counts
+    assert float(flat.max()) == float(c[0, 0, 20, 10]) > 0.7      # most confident at the point
+    assert float(flat[20, 24]) < float(flat[20, 15]) < float(flat[20, 10])  # less confident farther from it
     assert float(c[0, 0, 20, 30]) < 0.05                          # on the edge
+    assert float(c[0, 0, 20, 30]) < float(flat[0, 10])            # both 20 px from the point: the edge is less sure
     far = depth_confidence(depth, dist + 100, torch.tensor([1]))
     assert bool((far[..., 26:34] < c[..., 26:34]).all())            # farther from every point: less confident
     none = depth_confidence(depth, torch.full_like(dist, float("inf")), torch.tensor([0]))
