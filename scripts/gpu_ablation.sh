@@ -7,7 +7,8 @@
 # Two phases, so that each fits one 10-minute call (the second on the machine still warm from the first):
 #   PHASE=train (default): build, densify CUDA tests and benchmark, train; the "refine" variant (the new default) comes back as float32
 #   shards (so that a machine given back in between loses nothing essential). PHASE=eval: evaluate and pick.
-# Usage: [PHASE=eval] scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON_SAMPLES [VARIANTS]   (VARIANTS: comma-separated)
+# Usage: [PHASE=eval] scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON_SAMPLES [VARIANTS]   (VARIANTS: comma-separated,
+#   or none: with WITH_SMALL=1 the small model alone)
 set -uo pipefail
 OUT=${1:?usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON [VARIANTS]}
 MIN=${2:?minutes}
@@ -29,6 +30,7 @@ V[refine_lr2]="--set optim.lr=2e-3"
 V[refine_door]="--set data.doorways=0.5"
 
 IFS=, read -ra NAMES <<< "$VARIANTS"
+[ "$VARIANTS" = none ] && NAMES=()  # only the small model (WITH_SMALL=1): a short call
 if [ "$PHASE" = train ] || [ "$PHASE" = all ]; then
 ensure_cuda_build finish
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
