@@ -19,40 +19,24 @@ import torch
 
 import pointfusion
 from pointfusion import ops
-from pointfusion.cli_args import _intrinsics_arg
 from pointfusion.data import mix_seed
-from pointfusion.evaluate import _points, open_frames
+from pointfusion.evaluate import _points
 from pointfusion.inference import depth_confidence, run_model
+from model_checks import add_data_args, half_ratio, open_data  # scripts/: the same metric and data flags
 
 FLOORS = (0.0, 0.001, 0.003, 0.01)
 POWERS = (1, 2, 3, 4)
 
 
-def half_ratio(err: torch.Tensor, conf: torch.Tensor) -> float:
-    """RMSE of the more confident half / RMSE of the other half (ties: the order of argsort)."""
-    order = conf.argsort(stable=True)
-    half = conf.numel() // 2
-    lo, hi = err[order[:half]], err[order[half:]]
-    return float(hi.pow(2).mean().sqrt() / lo.pow(2).mean().sqrt().clamp_min(1e-12))
-
-
 @torch.no_grad()
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint")
-    ap.add_argument("--data", default="synthetic")
-    ap.add_argument("--depth-scale", type=float)
-    ap.add_argument("--intrinsics")
-    ap.add_argument("--rgb-glob")
-    ap.add_argument("--depth-glob")
-    ap.add_argument("--samples", type=int, default=8)
+    add_data_args(ap)
     ap.add_argument("--counts", default="32,200,500")
     ap.add_argument("--patterns", default="uniform,sfm")
     ap.add_argument("--out")
     a = ap.parse_args()
-    K_arg = _intrinsics_arg(a.intrinsics, "confidence_study") if a.intrinsics else None
-    frames, _ = open_frames(a.data, samples=a.samples, depth_scale=a.depth_scale, intrinsics=K_arg,
-                            rgb_glob=a.rgb_glob, depth_glob=a.depth_glob)
+    frames = open_data(a)
     model = pointfusion.load_model(a.checkpoint, device="cpu")
     counts = [int(c) for c in a.counts.split(",")]
     patterns = a.patterns.split(",")

@@ -20,10 +20,37 @@ import json
 import torch
 
 import pointfusion
-from pointfusion.cli_args import _max_side_arg
+from pointfusion.cli_args import _intrinsics_arg, _max_side_arg
 from pointfusion.evaluate import _points, open_frames
 from pointfusion.inference import DEFAULT_SIDES, run_model
 from pointfusion.data import mix_seed
+
+
+def half_ratio(err: torch.Tensor, conf: torch.Tensor) -> float:
+    """RMSE of the more confident half of the pixels / RMSE of the other half (ties: argsort's order)."""
+    order = conf.argsort(stable=True)
+    half = conf.numel() // 2
+    lo, hi = err[order[:half]], err[order[half:]]
+    return float(hi.pow(2).mean().sqrt() / lo.pow(2).mean().sqrt().clamp_min(1e-12))
+
+
+def add_data_args(ap: argparse.ArgumentParser) -> None:
+    """The checkpoint and data flags, as for ``pointfusion eval`` (see :func:`open_data`)."""
+    ap.add_argument("--checkpoint")
+    ap.add_argument("--data", default="synthetic")
+    ap.add_argument("--depth-scale", type=float)
+    ap.add_argument("--intrinsics", help="fx,fy,cx,cy, 9 numbers or a file")
+    ap.add_argument("--rgb-glob")
+    ap.add_argument("--depth-glob")
+    ap.add_argument("--samples", type=int, default=8)
+
+
+def open_data(a: argparse.Namespace):
+    """The frames of :func:`add_data_args`' flags (``pointfusion.evaluate.open_frames``)."""
+    K = _intrinsics_arg(a.intrinsics, "model_checks") if a.intrinsics else None
+    frames, _ = open_frames(a.data, samples=a.samples, depth_scale=a.depth_scale, intrinsics=K,
+                            rgb_glob=a.rgb_glob, depth_glob=a.depth_glob)
+    return frames
 
 
 @torch.no_grad()
@@ -52,13 +79,9 @@ def checks(model, frame, pts: torch.Tensor, device, max_side=DEFAULT_SIDES) -> d
     out["outlier_near"] = float(change[r <= 8].max()) if (r <= 8).any() else None
     out["outlier_far"] = float(change[r > 32].max()) if (r > 32).any() else None
     valid = gt > 0
-    err = (d - gt).abs()[valid]
     conf = base["confidence"][valid]
     if conf.numel() >= 2:
-        order = conf.argsort()
-        half = conf.numel() // 2
-        lo, hi = err[order[:half]], err[order[half:]]
-        out["confidence"] = float(hi.pow(2).mean().sqrt() / lo.pow(2).mean().sqrt().clamp_min(1e-12))
+        out["confidence"] = half_ratio((d - gt).abs()[valid], conf)
     fill = base.get("fill")
     if fill is not None and (fill > 0).any():
         f = fill[fill > 0]
@@ -69,18 +92,14 @@ def checks(model, frame, pts: torch.Tensor, device, max_side=DEFAULT_SIDES) -> d
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint")
-    ap.add_argument("--data", default="synthetic")
-    ap.add_argument("--depth-scale", type=float)
-    ap.add_argument("--intrinsics")
-    ap.add_argument("--samples", type=int, default=8)
+    add_data_args(ap)
     ap.add_argument("--points", type=int, default=200)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--max-side", default="auto,640", type=_max_side_arg,
                     help="the model's working resolution(s), as for pointfusion eval (default auto,640)")
     ap.add_argument("--out")
     a = ap.parse_args()
-    frames, _ = open_frames(a.data, samples=a.samples, depth_scale=a.depth_scale, intrinsics=a.intrinsics)
+    frames = open_data(a)
     model = pointfusion.load_model(a.checkpoint, device=a.device)
     rows = []
     for i in range(len(frames)):
