@@ -108,9 +108,17 @@ def main() -> int:
     verdict = "better" if diff < 0 else "worse"
     print(f"\ndemo: at 200 points the model's RMSE is {at['pointfusion']:.3f} m, {abs(diff):.0%} {verdict} than the "
           f"best baseline ({best_base}, {at[best_base]:.3f} m).")
-    if diff >= 0:
-        print("demo: the model is far from converged (minutes of training; the shipped checkpoints too, see "
-              "docs/model_card.md), so interpolation still wins; train longer on a GPU for a useful model.")
+    from pointfusion.inference import WEIGHTS_DIR
+
+    if diff >= 0 and checkpoint != WEIGHTS_DIR / "pointfusion-small":
+        print("demo: the model is far from converged (minutes of training), so interpolation still wins; train "
+              "longer, on a GPU for a useful model, or use the shipped checkpoint (docs/model_card.md).")
+    elif diff >= 0:
+        print("demo: interpolation still wins on this frame. The shipped small model (width 0.25, hours of CPU "
+              "training, docs/model_card.md) beats the fill nearer than 4 m but moves the far background (1.6% of "
+              "the pixels, most of the squared error) nearer still (docs/results.md, session 10); on the "
+              "real validation sets it is 10% below linear on average. A full-width model trained on a GPU is the "
+              "fix still to come.")
     print(f"demo: outputs in {out}: TUM_color_depth.png (uint16 mm), TUM_color_depth.npy, TUM_color_depth_color.png, "
           f"TUM_color_confidence.png, TUM_color.ply, eval/{paths['json'].name}, eval/{paths['markdown'].name}"
           + (f", eval/{paths['plot'].name}" if paths["plot"] else ""))
