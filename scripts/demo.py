@@ -114,11 +114,10 @@ def main() -> int:
         print("demo: the model is far from converged (minutes of training), so interpolation still wins; train "
               "longer, on a GPU for a useful model, or use the shipped checkpoint (docs/model_card.md).")
     elif diff >= 0:
-        print("demo: interpolation still wins on this frame. The shipped small model (width 0.25, hours of CPU "
-              "training, docs/model_card.md) beats the fill nearer than 4 m but moves the far background (1.6% of "
-              "the pixels, most of the squared error) nearer still (docs/results.md, session 10); on the "
-              "real validation sets it is 10% below linear on average. A full-width model trained on a GPU is the "
-              "fix still to come.")
+        print("demo: interpolation still wins on this frame. For the shipped small model (width 0.25, "
+              "docs/model_card.md) docs/results.md (session 10) shows where: it beats the fill nearer than 4 m "
+              "and moves the far background nearer still; the real validation sets there are the fairer "
+              "measure. A full-width model trained on a GPU is the fix still to come.")
     print(f"demo: outputs in {out}: TUM_color_depth.png (uint16 mm), TUM_color_depth.npy, TUM_color_depth_color.png, "
           f"TUM_color_confidence.png, TUM_color.ply, eval/{paths['json'].name}, eval/{paths['markdown'].name}"
           + (f", eval/{paths['plot'].name}" if paths["plot"] else ""))
