@@ -35,6 +35,9 @@ def add_eval_parser(sub) -> None:
     e.add_argument("--depth-glob", dest="depth_glob", help="rgbd: depth images, a glob (e.g. '*_depth.png')")
     e.add_argument("--image-size", dest="image_size", default="228,304", help="synthetic frames H,W")
     e.add_argument("--seed", type=int, default=0, help="seed of the point draws")
+    e.add_argument("--draws", type=int, default=1,
+                   help="independent point draws per frame, pattern and count (default 1; more on sets of a few "
+                        "frames, where one draw decides a cell)")
     e.add_argument("--device", help="model device (default CUDA when available)")
     e.add_argument("--out", default="eval_out", help="output folder (default eval_out)")
     e.add_argument("--progress", action="store_true", help="one line per frame on stderr")
@@ -52,6 +55,8 @@ def _eval(args) -> int:
     device = _device_arg(args.device, "eval") if args.device else None
     if args.samples is not None and args.samples < 1:
         raise UsageError(f"pointfusion eval: --samples {args.samples}: must be >= 1")
+    if args.draws < 1:
+        raise UsageError(f"pointfusion eval: --draws {args.draws}: must be >= 1")
     intrinsics = _intrinsics_arg(args.intrinsics, "eval") if args.intrinsics else None
     depth_K = _intrinsics_arg(args.depth_intrinsics, "eval", "--depth-intrinsics") if args.depth_intrinsics else None
     rule = _depth_rule(args, "eval")
@@ -79,7 +84,7 @@ def _eval(args) -> int:
     with _about("--data", args.data):
         results = evaluate(model, frames, counts=counts, patterns=patterns, baselines=baselines,
                            protocol=protocol, seed=args.seed, progress=args.progress,
-                           max_side=args.max_side or None)
+                           max_side=args.max_side or None, draws=args.draws)
     results.update(data=args.data, checkpoint=str(ckpt_path) if ckpt_path else None)
     paths = write_report(results, out, title=f"Sparsity sweep on {args.data}")
     print(Path(paths["markdown"]).read_text())

@@ -18,6 +18,7 @@ one curve per method, as the paper's Fig. 7c; needs matplotlib, skipped with a m
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sys
@@ -189,7 +190,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
              patterns: Sequence[str] = DEFAULT_PATTERNS, baselines: Optional[Sequence[str]] = None,
              protocol: str = "nyu", seed: int = 0, device: Optional[torch.device] = None,
              model_name: str = "pointfusion", progress: bool = False,
-             max_side=DEFAULT_SIDES) -> dict:
+             max_side=DEFAULT_SIDES, draws: int = 1) -> dict:
     """Runs the sweep.
 
     Args:
@@ -200,6 +201,10 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         baselines: names from :data:`pointfusion.baselines.BASELINES` (default all).
         protocol: ``"nyu"`` (metres) or ``"kitti"`` (RMSE/MAE in mm, iRMSE/iMAE in 1/km).
         seed: seeds the point draws (frame i, pattern p, count n always get the same points).
+        draws: independent point draws per frame, pattern and count, each scored as an image of its own (the
+            first is the draw of ``draws=1``). On sets of a few frames one draw decides a cell: on the two TUM
+            fr2/desk frames at 200 uniform points the model's RMSE against linear's moved from +10% to -9% between
+            seeds (docs/results.md, session 11).
         device: where the model runs (default: the model's device).
         model_name: the model's row name in the results.
         progress: print one line per frame to stderr.
@@ -209,11 +214,13 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
             :func:`pointfusion.inference.run_model`.
 
     Returns:
-        dict with ``protocol``, ``units``, ``frames``, ``counts``, ``patterns``, ``methods``, ``seconds`` (per method,
-        total) and ``metrics[pattern][method][str(count)]`` = ``{rmse, mae, rel, delta1, n_images, n_na}`` (metrics
-        None when the method had no answer on any frame).
+        dict with ``protocol``, ``units``, ``frames``, ``draws``, ``counts``, ``patterns``, ``methods``, ``seconds``
+        (per method, total) and ``metrics[pattern][method][str(count)]`` = ``{rmse, mae, rel, delta1, n_images,
+        n_na}`` (over frames x draws; metrics None when the method had no answer on any frame).
     """
     baselines, methods = _methods(model, baselines, protocol, model_name)
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise ValueError(f"pointfusion eval: draws must be an integer >= 1, got {draws!r}")
     if model is not None:
         working_sides(model, max_side)  # a bad max_side fails before the sweep
         model.eval()
@@ -230,8 +237,9 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         gt = frame["depth"].float()
         K = frame["intrinsics"].float()
         for pi, pattern in enumerate(patterns):
-            for n in counts:
-                pts = _points(pattern, frame, int(n), data.mix_seed(seed, i, pi, int(n)))
+            for n, d in itertools.product(counts, range(draws)):
+                key = (seed, i, pi, int(n)) + ((d,) if d else ())  # draw 0: the seed of a one-draw sweep
+                pts = _points(pattern, frame, int(n), data.mix_seed(*key))
                 runs = _predictions(model, model_name, [(b, BASELINES[b]) for b in baselines], frame, pts, K,
                                     tuple(gt.shape[-2:]), device, max_side)
                 for method, pred, dt in runs:
@@ -243,6 +251,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         if progress:
             print(f"pointfusion eval: frame {i + 1}/{len(frames)} {frame.get('name', '')}", file=sys.stderr)
     return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
+            "draws": draws,
             "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
             "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": _summary(acc, n_na),
             "max_side": max_side, "model_side": _model_side(model, max_side)}
@@ -325,9 +334,11 @@ def _fmt(v: Optional[float], digits: int) -> str:
 def markdown_report(results: dict, *, title: str = "Sparsity sweep") -> str:
     """RMSE and delta1 tables per pattern (methods as rows, point counts as columns; best per column in bold)."""
     units, counts = results["units"], results["counts"]
+    n_draws = results.get("draws", 1)
+    draws = f" x {n_draws} point draws each (each draw scored as a frame)" if n_draws > 1 else ""
     lines = [f"## {title}", "",
-             f"{results['frames']} frames, {results['protocol']} protocol; metrics are means over frames of the "
-             f"per-frame values. n/a: the method has no answer (e.g. interpolation from 0 points).", ""]
+             f"{results['frames']} frames{draws}, {results['protocol']} protocol; metrics are means over frames of "
+             f"the per-frame values. n/a: the method has no answer (e.g. interpolation from 0 points).", ""]
     for metric, label, best, digits in (("rmse", f"RMSE ({units}, lower is better)", min, 3 if units == "m" else 1),
                                         ("delta1", "delta1 (share within 1.25x, higher is better)", max, 3)):
         for p in results["patterns"]:

@@ -340,6 +340,35 @@ def test_eval_ipbasic_handles_depths_beyond_100m():
     assert m["rmse"] is not None and m["rmse"] < 20
 
 
+def test_eval_draws_average_independent_point_draws(capsys, tmp_path):
+    """--draws N scores N point draws per frame and cell as images of their own (other points, so another
+    RMSE); the argument is checked in the API and the CLI."""
+    from pointfusion.evaluate import evaluate
+
+    H, W = 24, 32
+    K = torch.tensor([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]])
+    yy, xx = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    depth = (1.0 + 0.1 * xx + 0.05 * yy + 0.5 * ((xx // 5 + yy // 4) % 2)).float()[None]
+    frames = [{"rgb": torch.rand(3, H, W), "depth": depth, "intrinsics": K, "name": "ramp"}]
+    kw = dict(counts=(6,), patterns=("uniform",), baselines=["nearest"])
+    one = evaluate(None, frames, **kw)["metrics"]["uniform"]["nearest"]["6"]
+    assert one["n_images"] == 1
+    r = evaluate(None, frames, draws=3, **kw)
+    three = r["metrics"]["uniform"]["nearest"]["6"]
+    assert r["draws"] == 3 and three["n_images"] == 3 and three["rmse"] != one["rmse"]
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match=f"draws must be an integer >= 1, got {bad!r}"):
+            evaluate(None, frames, draws=bad, **kw)
+    code, out, err = run_cli(["eval", "--no-model", "--samples", "1", "--draws", "0", "--out", tmp_path], capsys)
+    assert code == 2 and "--draws 0: must be >= 1" in err
+    code, out, err = run_cli(["eval", "--data", f"rgbd:{TUM}", "--no-model", "--counts", "32", "--patterns",
+                              "uniform", "--baselines", "linear", "--draws", "2", "--out", tmp_path / "tum"], capsys)
+    assert code == 0, err
+    r = json.loads((tmp_path / "tum" / "results.json").read_text())
+    assert r["draws"] == 2 and r["metrics"]["uniform"]["linear"]["32"]["n_images"] == 2 * r["frames"]
+    assert "x 2 point draws each" in (tmp_path / "tum" / "results.md").read_text()
+
+
 @REAL
 def test_predict_sparse_png_with_kinect_no_measurement_code(tmp_path, capsys, tiny_checkpoint):
     """Issue 14: 20 pixels of 65535 (Kinect's "no measurement") were read as 65.5 m points."""
