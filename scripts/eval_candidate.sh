@@ -4,10 +4,13 @@
 # --max-side on every set, the same frames, counts, patterns and seeds, merged with session 5's baseline rows
 # (benchmarks/results/small_cpu_s5_<set>.json) into benchmarks/results/<PREFIX><set>.json.
 # Needs the real frames in .gpu_data/ (see benchmarks/NOTES.md). One torch thread per set, JOBS sets at a time.
-# Usage: [ONLY="set ..."] [SIDES=192,640] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
+# Usage: [ONLY="set ..."] [SIDES=192,640] [DRAWS=1] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
 #   e.g. scripts/eval_candidate.sh runs/small_s8_192 small_cpu_s8a_ 1
 # SIDES: the model's --max-side instead of the default (e.g. a checkpoint trained at another size run at the sides
 # the shipped one runs at, to tell the training from the inference size).
+# DRAWS=1: the many-draw protocol instead (docs/results.md, session 11): every set with ceil(24 / frames) point
+# draws per frame and cell (`pointfusion eval --draws`), so that no cell rests on fewer than 24 frame-draws, and the
+# baselines run beside the model on the same draws (no merge with session 5's rows).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 CK=${1:?usage: scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]}
@@ -29,6 +32,29 @@ run_set() {
     *) P="--patterns uniform,sfm --counts 32,200,500,2000" ;;
   esac
   [ -n "${SIDES:-}" ] && P+=" --max-side $SIDES"
+  if [ -n "${DRAWS:-}" ]; then
+    # frames per set (pointfusion eval's "frames" of each): tum_fr1_rpy 24, synthetic 16, realsense 9, nyulike 5,
+    # tum_fr2_desk 2, each KITTI set 1
+    local frames
+    case $set in tum_fr1_rpy) frames=24 ;; synthetic) frames=16 ;; realsense) frames=9 ;; nyulike) frames=5 ;;
+      tum_fr2_desk) frames=2 ;; kitti*) frames=1 ;; esac
+    P+=" --draws $(( (24 + frames - 1) / frames ))"
+    # shellcheck disable=SC2086
+    OMP_NUM_THREADS=1 "$PY" -m pointfusion eval --checkpoint "$CK" --device cpu ${SETS[$set]} $P \
+      --out "$L/$set" > "$L/$set.log" 2>&1 || { echo "eval_candidate: $set failed, see $L/$set.log"; return 1; }
+    "$PY" - "$L/$set/results.json" "benchmarks/results/$PREFIX$set.json" "$CK" <<'PYEOF'
+import json, os, sys
+src, dst, ck = sys.argv[1:]
+r = json.load(open(src))
+if r["frames"] * r["draws"] < 24:
+    sys.exit(f"eval_candidate: {src}: {r['frames']} frames x {r['draws']} draws < 24: update the frames table")
+r["note"] = (f"`pointfusion eval --checkpoint {ck}` with the baselines, {r['draws']} point draws per frame and cell "
+             "(scripts/eval_candidate.sh with DRAWS=1)")
+json.dump(r, open(dst + ".tmp", "w"), indent=1)
+os.replace(dst + ".tmp", dst)
+PYEOF
+    echo "eval_candidate: $set done"; return 0
+  fi
   # shellcheck disable=SC2086
   OMP_NUM_THREADS=1 "$PY" -m pointfusion eval --checkpoint "$CK" --no-baselines --device cpu ${SETS[$set]} $P \
     --out "$L/$set" > "$L/$set.log" 2>&1 || { echo "eval_candidate: $set failed, see $L/$set.log"; return 1; }
@@ -52,5 +78,5 @@ PYEOF
   echo "eval_candidate: $set done"
 }
 export -f run_set
-export CK PREFIX PY S L SIDES
+export CK PREFIX PY S L SIDES DRAWS
 for set in ${ONLY:-${!SETS[@]}}; do echo "$set"; done | sort | xargs -P "$JOBS" -I{} bash -c "$(declare -p SETS); run_set {}"

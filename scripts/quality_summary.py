@@ -48,7 +48,8 @@ def main() -> None:
                 diff = 100 * (model["rmse"] / lin["rmse"] - 1)
                 cells.append(f"{model['rmse'] * scale:.2f} / {lin['rmse'] * scale:.2f} ({diff:+.0f}%)")
             name = NAMES.get(path.stem[n:], path.stem[n:])
-            print(f"| {name} | {r['frames']} | {pattern} | " + " | ".join(cells) + " |")
+            frames = f"{r['frames']} x {r['draws']} draws" if r.get("draws", 1) > 1 else r["frames"]
+            print(f"| {name} | {frames} | {pattern} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
