@@ -4,9 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
-# the README shows the shipped checkpoint (benchmarks/results/small_cpu_s8b_*.json); docs/results.md's quality
-# section keeps the 2026-12-13 sweep it describes (quality_*.json)
-readme=$("$PY" scripts/quality_summary.py --prefix small_cpu_s8b_ --counts 2,32,200,500,2000)
+# the README shows the shipped checkpoint (benchmarks/results/small_cpu_s11d_*.json, the many-draw protocol);
+# docs/results.md's quality section keeps the 2026-12-13 sweep it describes (quality_*.json)
+readme=$("$PY" scripts/quality_summary.py --prefix small_cpu_s11d_ --counts 2,32,200,500,2000)
 results=$("$PY" scripts/quality_summary.py)
 export readme results
 "$PY" - <<'PYEOF'
