@@ -259,36 +259,41 @@ uniform points -0.1 / -1.5 / -3.6 / -6.8% RMSE at 32 / 200 / 500 / 2000, SfM-lik
 
 CONFIDENCE_WINDOW = 9
 """Side (pixels) of the window of :func:`depth_confidence`'s local log-depth spread."""
-CONFIDENCE_SCALE = 0.01
-"""Spread plus floor (log depth, about 1% of depth) at which :func:`depth_confidence` is 0.5 beside a point."""
-CONFIDENCE_FLOOR = 0.003
+CONFIDENCE_SCALE = 0.03
+"""Uncertainty at which :func:`depth_confidence` is 0.5: a point of the image's geometric-mean depth on flat ground
+has the floor's, 0.01 (confidence 0.75)."""
+CONFIDENCE_FLOOR = 0.01
 """Log-depth spread every pixel is given on top of its own: a flat region is not certain far from the points."""
-CONFIDENCE_FAR_POWER = 3
-"""Exponent of the distance term of :func:`depth_confidence`: the error grows much faster with the distance to
-the points than with the local spread (chosen on the synthetic, RealSense, NYU-like and fr2/desk frames,
-docs/results.md, session 10)."""
+CONFIDENCE_FAR_POWER = 1
+"""Exponent of the distance term of :func:`depth_confidence`."""
+CONFIDENCE_DEPTH_POWER = 1
+"""Exponent of the depth term of :func:`depth_confidence` (depth over the image's geometric-mean depth): the
+error in metres of a pixel grows with its depth. With it the distance term needs no higher power (floor, far
+power and depth power chosen together on the synthetic, RealSense, NYU-like and fr2/desk frames, docs/results.md,
+session 11)."""
 
 
 @torch.no_grad()
 def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor, *, floor: float = CONFIDENCE_FLOOR,
-                     far_power: float = CONFIDENCE_FAR_POWER) -> Tensor:
+                     far_power: float = CONFIDENCE_FAR_POWER, depth_power: float = CONFIDENCE_DEPTH_POWER) -> Tensor:
     """How far a predicted depth can be trusted, from where the error of depth completion lies: at depth edges,
-    and far from the points.
+    far from the points, and deep (an error in metres grows with the depth).
 
     ``spread`` is the standard deviation of log(depth) in the :data:`CONFIDENCE_WINDOW` window around the pixel
     (large on and beside an edge, whose side the model may have got wrong), ``far`` = 1 + distance to the nearest
-    point / the points' mean spacing sqrt(H W / n); the confidence is
-    ``1 / (1 + (spread + floor) * far ** far_power /`` :data:`CONFIDENCE_SCALE` ``)``. A sample without points
-    has ``far`` = 1 + the image diagonal / sqrt(H W). Measured with scripts/model_checks.py on 8 TUM fr1/rpy
-    frames and the shipped small model (docs/results.md, session 10): the more confident half of the pixels has on
-    average 0.47x / 0.25x / 0.14x the RMSE of the other half at 32 / 200 / 500 uniform points (0.61x / 0.37x /
-    0.21x on the worst frame; the former ``spread * far``: 0.55x / 0.25x / 0.14x, 0.71x on the worst frame at 32).
+    point / the points' mean spacing sqrt(H W / n), ``deep`` = depth / the image's geometric-mean depth; the
+    confidence is ``1 / (1 + (spread + floor) * far ** far_power * deep ** depth_power /``
+    :data:`CONFIDENCE_SCALE` ``)``. A sample without points has ``far`` = 1 + the image diagonal / sqrt(H W).
+    Measured with scripts/confidence_study.py on 8 held-out TUM fr1/rpy frames and the shipped small model
+    (docs/results.md, session 11): the more confident half of the pixels has on average 0.31x / 0.20x / 0.12x the
+    RMSE of the other half at 32 / 200 / 500 uniform points, 0.42x / 0.28x / 0.29x at SfM-like points (session
+    10's ``(spread + 0.003) * far ** 3``: 0.47x / 0.25x / 0.14x and 0.57x / 0.38x / 0.30x).
 
     Args:
         depth: [B, 1, H, W] positive. distance: [B, 1, H, W] pixels to the nearest point (inf without points).
         lengths: int64 [B] points per sample.
-        floor, far_power: default :data:`CONFIDENCE_FLOOR` and :data:`CONFIDENCE_FAR_POWER`
-            (scripts/confidence_study.py compares others).
+        floor, far_power, depth_power: default :data:`CONFIDENCE_FLOOR`, :data:`CONFIDENCE_FAR_POWER` and
+            :data:`CONFIDENCE_DEPTH_POWER` (scripts/confidence_study.py compares others).
 
     Returns:
         [B, 1, H, W] float32 in (0, 1].
@@ -304,6 +309,9 @@ def depth_confidence(depth: Tensor, distance: Tensor, lengths: Tensor, *, floor:
     dist = torch.where(torch.isfinite(distance), distance.float(), math.hypot(H, W))
     far = 1 + dist / spacing
     uncertainty = (spread.float() + floor) * far ** far_power
+    if depth_power:
+        deep = torch.exp(depth_power * logd).clamp(max=1e30).float()  # logd is centred: depth / geometric mean
+        uncertainty = uncertainty * deep
     return (1 / (1 + uncertainty / CONFIDENCE_SCALE)).float()
 
 

@@ -6,7 +6,9 @@ draws them, it measures:
 - ``shift_1um``: largest relative change of any pixel when every point moves by 1 um (along +x);
 - ``duplicate``: largest relative change when every point is given twice;
 - ``outlier``: relative change from one gross outlier (a point at 3x its depth) near it (within 8 px) and far
-  from it (beyond 32 px), largest over pixels;
+  from it (beyond 32 px), largest over pixels; ``outlier_far_fill`` the same of the fill the model starts from
+  (the part of the change the fill's rules make); ``outlier_far_share`` the share of the pixels beyond 32 px that
+  change by more than 1%;
 - ``confidence``: RMSE of the most confident half of the valid pixels / RMSE of the least confident half;
 - ``out_of_range``: share of pixels outside [0.5x, 2x] of the fill's depth range (min..max of the fill).
 
@@ -71,13 +73,19 @@ def checks(model, frame, pts: torch.Tensor, device, max_side=DEFAULT_SIDES) -> d
     # one outlier: the first point moved to 3x its depth along its ray
     q = p.clone()
     q[0, 0] *= 3.0
-    change = ((run(q)["depth"] - d).abs() / d)[0, 0]
+    moved = run(q)
+    change = ((moved["depth"] - d).abs() / d)[0, 0]
     uv = K[0] @ p[0, 0] / p[0, 0, 2]
     H, W = d.shape[-2:]
     yy, xx = torch.meshgrid(torch.arange(H, device=device), torch.arange(W, device=device), indexing="ij")
     r = ((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2).sqrt()
     out["outlier_near"] = float(change[r <= 8].max()) if (r <= 8).any() else None
     out["outlier_far"] = float(change[r > 32].max()) if (r > 32).any() else None
+    out["outlier_far_share"] = float((change[r > 32] > 0.01).float().mean()) if (r > 32).any() else None
+    if base.get("fill") is not None and (r > 32).any():
+        f0, f1 = base["fill"][0, 0], moved["fill"][0, 0]
+        far = (r > 32) & (f0 > 0)
+        out["outlier_far_fill"] = float(((f1 - f0).abs() / f0)[far].max()) if far.any() else None
     valid = gt > 0
     conf = base["confidence"][valid]
     if conf.numel() >= 2:

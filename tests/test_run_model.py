@@ -97,6 +97,10 @@ def test_confidence_is_low_at_edges_and_far_from_points():
     assert bool((far[..., 26:34] < c[..., 26:34]).all())            # farther from every point: less confident
     none = depth_confidence(depth, torch.full_like(dist, float("inf")), torch.tensor([0]))
     assert bool(torch.isfinite(none).all()) and bool((none <= c).all())
+    at_points = depth_confidence(depth, torch.zeros_like(dist), torch.tensor([1]))  # flat, on a point everywhere
+    assert float(at_points[0, 0, 20, 50]) < float(at_points[0, 0, 20, 5])  # 4 m against 2 m: the deeper less sure
+    no_depth_term = depth_confidence(depth, torch.zeros_like(dist), torch.tensor([1]), depth_power=0)
+    assert float(no_depth_term[0, 0, 20, 50]) == float(no_depth_term[0, 0, 20, 5])  # without the depth term: equal
 
 
 def test_working_side_auto_and_errors():
