@@ -215,8 +215,11 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
 
     Returns:
         dict with ``protocol``, ``units``, ``frames``, ``draws``, ``counts``, ``patterns``, ``methods``, ``seconds``
-        (per method, total) and ``metrics[pattern][method][str(count)]`` = ``{rmse, mae, rel, delta1, n_images,
-        n_na}`` (over frames x draws; metrics None when the method had no answer on any frame).
+        (per method, total), ``metrics[pattern][method][str(count)]`` = ``{rmse, mae, rel, delta1, n_images,
+        n_na}`` (over frames x draws; metrics None when the method had no answer on any frame) and, with a model,
+        ``paired[pattern][baseline][str(count)]`` = ``{n, wins, mean_rel_diff, se}``: over the n frame-draws both
+        answered, how many the model's RMSE was the lower, and the mean of model RMSE / baseline RMSE - 1 with its
+        standard error (None below 2 frame-draws); None without a model.
     """
     baselines, methods = _methods(model, baselines, protocol, model_name)
     if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
@@ -229,6 +232,8 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
     acc = {p: {m: {n: new_acc() for n in counts} for m in methods} for p in patterns}
     n_na = {p: {m: {n: 0 for n in counts} for m in methods} for p in patterns}
     seconds = {m: 0.0 for m in methods}
+    # per (pattern, baseline, count): (model RMSE, baseline RMSE) of every frame-draw both answered
+    pairs = {p: {b: {n: [] for n in counts} for b in baselines} for p in patterns} if model is not None else None
     for i in range(len(frames)):
         frame = frames[i]
         if "depth" not in frame:
@@ -242,19 +247,26 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
                 pts = _points(pattern, frame, int(n), data.mix_seed(*key))
                 runs = _predictions(model, model_name, [(b, BASELINES[b]) for b in baselines], frame, pts, K,
                                     tuple(gt.shape[-2:]), device, max_side)
+                rmse = {}
                 for method, pred, dt in runs:
                     seconds[method] += dt
                     if pred is None:
                         n_na[pattern][method][n] += 1
                     else:
-                        acc[pattern][method][n].update(pred, gt[None])
+                        r = float(acc[pattern][method][n].update(pred, gt[None])["rmse"][0])
+                        if math.isfinite(r):
+                            rmse[method] = r
+                if pairs is not None and model_name in rmse:
+                    for b in baselines:
+                        if b in rmse:
+                            pairs[pattern][b][n].append((rmse[model_name], rmse[b]))
         if progress:
             print(f"pointfusion eval: frame {i + 1}/{len(frames)} {frame.get('name', '')}", file=sys.stderr)
     return {"protocol": protocol, "units": "mm" if protocol == "kitti" else "m", "frames": len(frames),
             "draws": draws,
             "counts": [int(n) for n in counts], "patterns": list(patterns), "methods": methods,
             "seconds": {m: round(s, 3) for m, s in seconds.items()}, "metrics": _summary(acc, n_na),
-            "max_side": max_side, "model_side": _model_side(model, max_side)}
+            "paired": _paired(pairs), "max_side": max_side, "model_side": _model_side(model, max_side)}
 
 
 def _methods(model: Optional[nn.Module], baselines: Optional[Sequence[str]], protocol: str,
@@ -327,6 +339,26 @@ def _summary(acc: dict, n_na: dict) -> Dict[str, dict]:
     return metrics
 
 
+def _paired(pairs: Optional[dict]) -> Optional[Dict[str, dict]]:
+    """``paired`` of :func:`evaluate` from its (model RMSE, baseline RMSE) lists ``pairs[pattern][baseline][count]``:
+    the same draws for both, so the frames' own difficulty cancels."""
+    if pairs is None:
+        return None
+    out: Dict[str, dict] = {}
+    for p, per_baseline in pairs.items():
+        out[p] = {}
+        for b, per_count in per_baseline.items():
+            out[p][b] = {}
+            for n, rows in per_count.items():
+                rel = [m / base - 1 for m, base in rows if base > 0]
+                k = len(rel)
+                mean = sum(rel) / k if k else None
+                se = (math.sqrt(sum((x - mean) ** 2 for x in rel) / (k - 1) / k) if k >= 2 else None)
+                out[p][b][str(n)] = {"n": k, "wins": sum(m < base for m, base in rows if base > 0),
+                                     "mean_rel_diff": mean, "se": se}
+    return out
+
+
 def _fmt(v: Optional[float], digits: int) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
@@ -357,6 +389,24 @@ def markdown_report(results: dict, *, title: str = "Sparsity sweep") -> str:
                     cells.append(f"**{s}**" if v is not None and v == top[n] and len(results["methods"]) > 1 else s)
                 lines.append(f"| {m} | " + " | ".join(cells) + " |")
             lines.append("")
+    for p, per_baseline in (results.get("paired") or {}).items():
+        if not per_baseline:  # a model-only sweep
+            continue
+        lines += [f"### {results['methods'][0]} against each baseline, {p} points (the same draws)", "",
+                  "frame-draws where its RMSE is the lower / frame-draws; mean per-frame RMSE difference +- its "
+                  "standard error", "", "| baseline | " + " | ".join(str(n) for n in counts) + " |",
+                  "|---|" + "---|" * len(counts)]
+        for b, per_count in per_baseline.items():
+            cells = []
+            for n in counts:
+                c = per_count[str(n)]
+                if not c["n"]:
+                    cells.append("n/a")
+                    continue
+                se = f" +- {100 * c['se']:.1f}%" if c["se"] is not None else ""
+                cells.append(f"{c['wins']}/{c['n']}, {100 * c['mean_rel_diff']:+.1f}%{se}")
+            lines.append(f"| {b} | " + " | ".join(cells) + " |")
+        lines.append("")
     return "\n".join(lines)
 
 

@@ -18,6 +18,7 @@ def merge(named: list[tuple[str, dict]]) -> dict:
     """One results dict with every method of every input; a model's single method takes the input's name."""
     base = json.loads(json.dumps(named[0][1]))
     base["methods"], base["metrics"], base["seconds"] = [], {p: {} for p in base["patterns"]}, {}
+    base["paired"] = None  # per-draw pairs are not in the inputs' summaries: a merge cannot pair them
     for name, r in named:
         if (r["frames"], r["counts"], r["patterns"]) != (base["frames"], base["counts"], base["patterns"]):
             raise SystemExit(f"merge_eval: {name} has other frames/counts/patterns than {named[0][0]}")

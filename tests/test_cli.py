@@ -176,6 +176,11 @@ def test_eval_sweep_json_and_markdown(tmp_path, capsys, tiny_checkpoint):
     assert m["nearest"]["8"]["rmse"] > 0
     md = (tmp_path / "results.md").read_text()
     assert "| method | 0 | 8 |" in md and "| linear | n/a |" in md and "RMSE (m" in md
+    # the model against each baseline on the same draws: 2 frames at 8 points, none at 0 (no baseline answer)
+    pair = r["paired"]["uniform"]["linear"]
+    assert pair["0"] == {"n": 0, "wins": 0, "mean_rel_diff": None, "se": None}
+    assert pair["8"]["n"] == 2 and 0 <= pair["8"]["wins"] <= 2 and pair["8"]["se"] is not None
+    assert "pointfusion against each baseline, uniform points" in md and "| linear | n/a | " in md
     if importlib.util.find_spec("matplotlib") is not None:  # the plot is optional (the [train] extra)
         assert (tmp_path / "rmse_vs_points.png").stat().st_size > 1000
     else:
@@ -338,6 +343,19 @@ def test_eval_ipbasic_handles_depths_beyond_100m():
     r = evaluate(None, frames, counts=(40,), patterns=("uniform",), baselines=["ipbasic"])
     m = r["metrics"]["uniform"]["ipbasic"]["40"]
     assert m["rmse"] is not None and m["rmse"] < 20
+
+
+def test_eval_paired_comparison_statistics():
+    """wins, mean relative difference and its standard error of the model against a baseline, per cell."""
+    from pointfusion.evaluate import _paired
+
+    out = _paired({"uniform": {"linear": {8: [(1.0, 2.0), (3.0, 2.0), (1.0, 1.0)], 32: [(1.0, 2.0)], 64: []}}})
+    cell = out["uniform"]["linear"]["8"]
+    assert cell["n"] == 3 and cell["wins"] == 1 and cell["mean_rel_diff"] == pytest.approx(0.0)
+    assert cell["se"] == pytest.approx((0.5 / 2 / 3) ** 0.5)  # sample variance (0.25 + 0.25 + 0) / 2, over n = 3
+    assert out["uniform"]["linear"]["32"] == {"n": 1, "wins": 1, "mean_rel_diff": -0.5, "se": None}
+    assert out["uniform"]["linear"]["64"] == {"n": 0, "wins": 0, "mean_rel_diff": None, "se": None}
+    assert _paired(None) is None
 
 
 def test_eval_draws_average_independent_point_draws(capsys, tmp_path):
