@@ -173,6 +173,12 @@ def _points(pattern: str, frame: dict, n: int, seed: int) -> Tensor:
     return data.draw_points(pattern, frame, n, torch.Generator().manual_seed(data.mix_seed(seed, 1))).float()
 
 
+def _draw_seed(seed: int, frame: int, pattern: int, count: int, draw: int = 0) -> int:
+    """The seed of :func:`evaluate`'s point draw ``draw`` of frame index ``frame``, pattern index ``pattern`` and
+    ``count`` points (draw 0 is the seed of a one-draw sweep)."""
+    return data.mix_seed(seed, frame, pattern, count, *((draw,) if draw else ()))
+
+
 def _uvz(points: Tensor, K: Tensor) -> np.ndarray:
     """Camera-frame points -> (u, v, depth) rows for the baselines (pixel centres at integer coordinates)."""
     p = points.double()
@@ -243,8 +249,7 @@ def evaluate(model: Optional[nn.Module], frames, *, counts: Sequence[int] = DEFA
         K = frame["intrinsics"].float()
         for pi, pattern in enumerate(patterns):
             for n, d in itertools.product(counts, range(draws)):
-                key = (seed, i, pi, int(n)) + ((d,) if d else ())  # draw 0: the seed of a one-draw sweep
-                pts = _points(pattern, frame, int(n), data.mix_seed(*key))
+                pts = _points(pattern, frame, int(n), _draw_seed(seed, i, pi, int(n), d))
                 runs = _predictions(model, model_name, [(b, BASELINES[b]) for b in baselines], frame, pts, K,
                                     tuple(gt.shape[-2:]), device, max_side)
                 rmse = {}
@@ -350,12 +355,13 @@ def _paired(pairs: Optional[dict]) -> Optional[Dict[str, dict]]:
         for b, per_count in per_baseline.items():
             out[p][b] = {}
             for n, rows in per_count.items():
-                rel = [m / base - 1 for m, base in rows if base > 0]
+                rows = [(m, base) for m, base in rows if base > 0]
+                rel = [m / base - 1 for m, base in rows]
                 k = len(rel)
                 mean = sum(rel) / k if k else None
-                se = (math.sqrt(sum((x - mean) ** 2 for x in rel) / (k - 1) / k) if k >= 2 else None)
-                out[p][b][str(n)] = {"n": k, "wins": sum(m < base for m, base in rows if base > 0),
-                                     "mean_rel_diff": mean, "se": se}
+                se = math.sqrt(sum((x - mean) ** 2 for x in rel) / (k - 1) / k) if k >= 2 else None
+                out[p][b][str(n)] = {"n": k, "wins": sum(m < base for m, base in rows), "mean_rel_diff": mean,
+                                     "se": se}
     return out
 
 

@@ -14,8 +14,7 @@ import json
 import torch
 
 import pointfusion
-from pointfusion import data
-from pointfusion.evaluate import _points
+from pointfusion.evaluate import _draw_seed, _points
 from pointfusion.inference import run_model
 from pointfusion.metrics import MetricAccumulator
 from model_checks import add_data_args, open_data  # scripts/: the same data flags
@@ -43,8 +42,7 @@ def main() -> None:
         gt, K = fr["depth"].float(), fr["intrinsics"].float()
         for pi, p in enumerate(patterns):
             for n, d in itertools.product(counts, range(a.draws)):
-                key = (0, i, pi, n) + ((d,) if d else ())  # pointfusion.evaluate.evaluate's draw (seed 0)
-                pts = _points(p, fr, n, data.mix_seed(*key))
+                pts = _points(p, fr, n, _draw_seed(0, i, pi, n, d))  # pointfusion eval's draw (seed 0)
                 out = run_model(model, fr["rgb"][None], pts[None], K[None])
                 depth, fill = out["depth"].float(), out["fill"].float()
                 corr = torch.where(fill > 0, depth.clamp_min(1e-12).log() - fill.clamp_min(1e-12).log(), 0.0)

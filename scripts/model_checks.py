@@ -79,18 +79,19 @@ def checks(model, frame, pts: torch.Tensor, device, max_side=DEFAULT_SIDES) -> d
     H, W = d.shape[-2:]
     yy, xx = torch.meshgrid(torch.arange(H, device=device), torch.arange(W, device=device), indexing="ij")
     r = ((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2).sqrt()
+    far_px = r > 32
     out["outlier_near"] = float(change[r <= 8].max()) if (r <= 8).any() else None
-    out["outlier_far"] = float(change[r > 32].max()) if (r > 32).any() else None
-    out["outlier_far_share"] = float((change[r > 32] > 0.01).float().mean()) if (r > 32).any() else None
-    if base.get("fill") is not None and (r > 32).any():
-        f0, f1 = base["fill"][0, 0], moved["fill"][0, 0]
-        far = (r > 32) & (f0 > 0)
+    out["outlier_far"] = float(change[far_px].max()) if far_px.any() else None
+    out["outlier_far_share"] = float((change[far_px] > 0.01).float().mean()) if far_px.any() else None
+    fill = base.get("fill")
+    if fill is not None:
+        f0, f1 = fill[0, 0], moved["fill"][0, 0]
+        far = far_px & (f0 > 0)
         out["outlier_far_fill"] = float(((f1 - f0).abs() / f0)[far].max()) if far.any() else None
     valid = gt > 0
     conf = base["confidence"][valid]
     if conf.numel() >= 2:
         out["confidence"] = half_ratio((d - gt).abs()[valid], conf)
-    fill = base.get("fill")
     if fill is not None and (fill > 0).any():
         f = fill[fill > 0]
         lo, hi = float(f.min()) * 0.5, float(f.max()) * 2.0
