@@ -53,6 +53,9 @@ def main() -> None:
         print(f"{n} points: bin of log(fill / median), share of pixels, mean log error model / fill, RMS model / "
               "fill (change)")
         for j in range(bins):
+            if sums["count"][j] == 0:
+                print(f"  [{EDGES[j]:5.1f}, {EDGES[j + 1]:5.1f})  no pixel")
+                continue
             rm, rf = math.sqrt(sums["model2"][j] / c[j]), math.sqrt(sums["fill2"][j] / c[j])
             print(f"  [{EDGES[j]:5.1f}, {EDGES[j + 1]:5.1f})  {sums['count'][j] / sums['count'].sum():.3f}  "
                   f"{sums['model'][j] / c[j]:+.3f} / {sums['fill'][j] / c[j]:+.3f}  {rm:.3f} / {rf:.3f} "
