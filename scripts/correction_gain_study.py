@@ -17,7 +17,7 @@ import pointfusion
 from pointfusion.evaluate import _draw_seed, _points
 from pointfusion.inference import run_model
 from pointfusion.metrics import MetricAccumulator
-from model_checks import add_data_args, open_data  # scripts/: the same data flags
+from model_checks import add_data_args, add_sweep_args, open_data  # scripts/: the same data flags
 
 GAINS = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1)
 
@@ -26,9 +26,7 @@ GAINS = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_data_args(ap)
-    ap.add_argument("--counts", default="32,200,500,2000")
-    ap.add_argument("--patterns", default="uniform,sfm")
-    ap.add_argument("--draws", type=int, default=1, help="as pointfusion eval --draws")
+    add_sweep_args(ap)
     ap.add_argument("--kitti", action="store_true", help="the KITTI protocol (mm)")
     ap.add_argument("--out")
     a = ap.parse_args()

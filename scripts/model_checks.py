@@ -47,6 +47,13 @@ def add_data_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--samples", type=int, default=8)
 
 
+def add_sweep_args(ap: argparse.ArgumentParser) -> None:
+    """The sweep flags of the studies that score ``pointfusion eval``'s exact draws: --counts, --patterns, --draws."""
+    ap.add_argument("--counts", default="32,200,500,2000")
+    ap.add_argument("--patterns", default="uniform,sfm")
+    ap.add_argument("--draws", type=int, default=1, help="as pointfusion eval --draws")
+
+
 def open_data(a: argparse.Namespace):
     """The frames of :func:`add_data_args`' flags (``pointfusion.evaluate.open_frames``)."""
     K = _intrinsics_arg(a.intrinsics, "model_checks") if a.intrinsics else None

@@ -19,7 +19,7 @@ import torch
 
 from pointfusion import baselines, ops
 from pointfusion.evaluate import evaluate
-from model_checks import add_data_args, open_data  # scripts/: the same data flags
+from model_checks import add_data_args, add_sweep_args, open_data  # scripts/: the same data flags
 
 # name -> (k neighbours, tau = the smallest log-depth deviation rejected, c = its multiple of the robust sigma)
 VARIANTS = {"reject_k6_t1.2_c3": (6, math.log(1.2), 3.0), "reject_k8_t1.2_c3": (8, math.log(1.2), 3.0),
@@ -48,9 +48,7 @@ def rejecting_fill(k: int, tau: float, c: float):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_data_args(ap)
-    ap.add_argument("--counts", default="32,200,500,2000")
-    ap.add_argument("--patterns", default="uniform,sfm")
-    ap.add_argument("--draws", type=int, default=1, help="as pointfusion eval --draws")
+    add_sweep_args(ap)
     ap.add_argument("--out")
     a = ap.parse_args()
     for name, args in VARIANTS.items():
