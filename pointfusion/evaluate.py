@@ -328,41 +328,34 @@ def _run_baseline(name: str, fill, uvz: np.ndarray, shape) -> Optional[np.ndarra
     return fill(uvz, shape=shape, **kw)
 
 
+def _per_cell(tree: dict, cell) -> Dict[str, dict]:
+    """``{pattern: {name: {str(count): cell(pattern, name, count, value)}}}`` of a ``tree[pattern][name][count]``:
+    the shape of :func:`evaluate`'s ``metrics`` and ``paired``."""
+    return {p: {m: {str(n): cell(p, m, n, v) for n, v in per_count.items()} for m, per_count in per_name.items()}
+            for p, per_name in tree.items()}
+
+
 def _summary(acc: dict, n_na: dict) -> Dict[str, dict]:
     """``metrics[pattern][method][str(count)]`` of :func:`evaluate` from its accumulators (``acc``) and its counts
     of frames without an answer (``n_na``), both ``[pattern][method][count]``."""
-    metrics: Dict[str, dict] = {}
-    for p, per_method in acc.items():
-        metrics[p] = {}
-        for m, per_count in per_method.items():
-            metrics[p][m] = {}
-            for n, a in per_count.items():
-                r = a.mean_over_images()
-                vals = {k: (None if r["n_images"] == 0 or not math.isfinite(r[k]) else float(r[k]))
-                        for k in _SUMMARY}
-                metrics[p][m][str(n)] = dict(vals, n_images=r["n_images"], n_na=n_na[p][m][n])
-    return metrics
+    def cell(p, m, n, a):
+        r = a.mean_over_images()
+        vals = {k: (None if r["n_images"] == 0 or not math.isfinite(r[k]) else float(r[k])) for k in _SUMMARY}
+        return dict(vals, n_images=r["n_images"], n_na=n_na[p][m][n])
+    return _per_cell(acc, cell)
 
 
 def _paired(pairs: Optional[dict]) -> Optional[Dict[str, dict]]:
     """``paired`` of :func:`evaluate` from its (model RMSE, baseline RMSE) lists ``pairs[pattern][baseline][count]``:
     the same draws for both, so the frames' own difficulty cancels."""
-    if pairs is None:
-        return None
-    out: Dict[str, dict] = {}
-    for p, per_baseline in pairs.items():
-        out[p] = {}
-        for b, per_count in per_baseline.items():
-            out[p][b] = {}
-            for n, rows in per_count.items():
-                rows = [(m, base) for m, base in rows if base > 0]
-                rel = [m / base - 1 for m, base in rows]
-                k = len(rel)
-                mean = sum(rel) / k if k else None
-                se = math.sqrt(sum((x - mean) ** 2 for x in rel) / (k - 1) / k) if k >= 2 else None
-                out[p][b][str(n)] = {"n": k, "wins": sum(m < base for m, base in rows), "mean_rel_diff": mean,
-                                     "se": se}
-    return out
+    def cell(p, b, n, rows):
+        rows = [(m, base) for m, base in rows if base > 0]
+        rel = [m / base - 1 for m, base in rows]
+        k = len(rel)
+        mean = sum(rel) / k if k else None
+        se = math.sqrt(sum((x - mean) ** 2 for x in rel) / (k - 1) / k) if k >= 2 else None
+        return {"n": k, "wins": sum(m < base for m, base in rows), "mean_rel_diff": mean, "se": se}
+    return None if pairs is None else _per_cell(pairs, cell)
 
 
 def _fmt(v: Optional[float], digits: int) -> str:

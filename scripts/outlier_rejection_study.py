@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 
 import numpy as np
 import torch
@@ -60,10 +59,9 @@ def main() -> None:
             cells = " ".join(f"{r['metrics'][p][m][str(n)]['rmse']:.4f}" for n in r["counts"])
             print(f"{p:8s} {m:18s} {cells}")
     if a.out:
+        from pointfusion.checkpoint import atomic_write_text
         r["note"] = f"scripts/outlier_rejection_study.py --data {a.data} --samples {a.samples} --draws {a.draws}"
-        with open(a.out + ".tmp", "w") as f:
-            json.dump(r, f, indent=1)
-        os.replace(a.out + ".tmp", a.out)
+        atomic_write_text(a.out, json.dumps(r, indent=1))
 
 
 if __name__ == "__main__":
