@@ -10,7 +10,9 @@ draws them, it measures:
   (the part of the change the fill's rules make); ``outlier_far_share`` the share of the pixels beyond 32 px that
   change by more than 1%;
 - ``confidence``: RMSE of the most confident half of the valid pixels / RMSE of the least confident half;
-- ``out_of_range``: share of pixels outside [0.5x, 2x] of the fill's depth range (min..max of the fill).
+- ``out_of_range``: share of pixels outside [0.5x, 2x] of the fill's depth range (min..max of the fill);
+- ``gray_image_rmse_ratio``: RMSE with a uniform gray image (same points) / RMSE with the real image: 1 when the
+  model ignores the image.
 
     python scripts/model_checks.py --checkpoint RUN --data rgbd:FOLDER --depth-scale 5000 --samples 8 --points 200
 """
@@ -96,6 +98,13 @@ def checks(model, frame, pts: torch.Tensor, device, max_side=DEFAULT_SIDES) -> d
         far = far_px & (f0 > 0)
         out["outlier_far_fill"] = float(((f1 - f0).abs() / f0)[far].max()) if far.any() else None
     valid = gt > 0
+    # does the model use the image? its RMSE with a uniform gray image over its RMSE with the real one (1 = the
+    # image changes nothing: the model is a pure interpolator of the points)
+    rmse = lambda a: float((a - gt)[valid].pow(2).mean().sqrt())                   # noqa: E731
+    if valid.any():
+        gray = {k: v.to(device) for k, v in run_model(model, torch.full_like(rgb, 0.5), p, K,
+                                                       max_side=max_side).items()}
+        out["gray_image_rmse_ratio"] = rmse(gray["depth"]) / max(rmse(d), 1e-12)
     conf = base["confidence"][valid]
     if conf.numel() >= 2:
         out["confidence"] = half_ratio((d - gt).abs()[valid], conf)

@@ -387,3 +387,27 @@ def test_point_branch_spreads_the_subset_to_every_point():
     assert torch.equal(flat[:, pix[0, sub[0]]], flat_alone[:, pix[0, sub[0]]])
     j = 1
     assert torch.equal(flat[:, pix[0, j]], flat_alone[:, pix[0, 4 * spread[0, j]]])
+
+
+def test_image_guidance_starts_as_the_network_without_it():
+    """``image_guidance`` adds the image to every Fusion-Net's input with zero weights: a fresh model's image
+    weights are zero, and a network grown from one without it (``load_grown_state_dict``) computes exactly what
+    that one did, until training moves the image weights."""
+    H, W = 37, 53
+    model, K, pts, lengths = ragged_pair(H, W, 60, 9)
+    perturb_depth_heads(model)
+    grown = small(image_guidance=True).eval()
+    for net in grown.nets:
+        assert not net.inp[0].weight[:, -3:].any()
+    grown.load_grown_state_dict(model.state_dict())
+    rgb = torch.rand(2, 3, H, W)
+    with torch.no_grad():
+        torch.testing.assert_close(grown(rgb, pts, K, lengths=lengths)["depth"],
+                                   model(rgb, pts, K, lengths=lengths)["depth"], rtol=0, atol=0)
+        for net in grown.nets:
+            net.inp[0].weight[:, -3:].normal_(0, 0.1)
+        a = grown(rgb, pts, K, lengths=lengths)["depth"]
+        b = grown(torch.full_like(rgb, 0.5), pts, K, lengths=lengths)["depth"]
+    assert (a - b).abs().max() > 1e-4  # the image now reaches the depth
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        PointFusion(PointFusionConfig(width=0.5, image_guidance=True)).load_grown_state_dict(model.state_dict())

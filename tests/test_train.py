@@ -412,3 +412,29 @@ def test_real_training_on_cuda_learns_and_resumes_on_cpu(tmp_path):
     with Trainer(cpu, resume=summary["checkpoint"]) as tr:
         assert tr.step == 120
         assert tr.fit()["step"] == 124
+
+
+def test_init_weights_may_add_the_image_guidance(tmp_path):
+    """--init-weights from a checkpoint without ``model.image_guidance`` into a run with it: the same network plus
+    zero-weighted image inputs (the only model key allowed to differ)."""
+    from pointfusion.models import build_model
+
+    a = make_cfg(tmp_path / "a", "max_steps=0", "model.width=0.25")
+    torch.manual_seed(0)
+    with Trainer(a, model=build_model(a.model), train_data=StandInStream(), val_data=[]) as tr:
+        tr.fit()
+        saved = {k: v.clone() for k, v in tr.model.state_dict().items()}
+    b = make_cfg(tmp_path / "b", "max_steps=0", "model.width=0.25", "model.image_guidance=true")
+    torch.manual_seed(1)
+    with Trainer(b, model=build_model(b.model), train_data=StandInStream(), val_data=[],
+                 init_weights=tmp_path / "a") as tr:
+        state = tr.model.state_dict()
+    for k, v in saved.items():
+        if k.endswith("inp.0.weight") and k.startswith("nets."):
+            assert torch.equal(state[k][:, :-3], v) and not state[k][:, -3:].any(), k
+        else:
+            assert torch.equal(state[k], v), k
+    with pytest.raises(ValueError, match="differs from this run's"):  # anything else still has to match
+        Trainer(make_cfg(tmp_path / "c", "model.width=0.5", "model.image_guidance=true"),
+                model=build_model(make_cfg(tmp_path / "c", "model.width=0.5").model),
+                train_data=StandInStream(), val_data=[], init_weights=tmp_path / "a")

@@ -31,6 +31,9 @@ class PointFusionConfig:
         max_points_3d: the 3D branch (kNN + FKAConv) runs on at most this many points per sample, an evenly
             spread subset of the valid ones (the fill and the sparse maps always use every point), so that a full
             LiDAR scan or an AR depth map costs what a few thousand points cost. 0: no limit.
+        image_guidance: also feed the image, area-averaged to each scale, to every Fusion-Net (3 input channels,
+            appended last; their weights start at zero, so a checkpoint without them loads unchanged, see
+            :meth:`PointFusion.load_grown_state_dict`).
     """
 
     channels: Tuple[int, ...] = (32, 64, 128, 160, 192)
@@ -48,6 +51,7 @@ class PointFusionConfig:
     point_depth_feature: bool = True
     fill_sectors: int = 4
     max_points_3d: int = 4096
+    image_guidance: bool = False
 
     # Fields added with the fill model, and the values that give the paper's network: a saved config without
     # ``prior`` was written before they existed.
@@ -115,6 +119,7 @@ class ModelConfig:
     point_depth_feature: Optional[bool] = None
     fill_sectors: Optional[int] = None
     max_points_3d: Optional[int] = None
+    image_guidance: Optional[bool] = None
 
     def to_dict(self) -> Dict[str, Any]:
         """The given fields only (``preset`` included), as JSON types."""

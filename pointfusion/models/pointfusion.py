@@ -160,6 +160,9 @@ class FusionNet(nn.Module):
 # fraction of a pixel moves the ties off such lattices (the fill's sectors do the same, docs/ops_densify.md).
 TIE_BREAK_PX = (2.0 ** -7, 2.0 ** -8)
 
+IMAGE_CHANNELS = 3
+"""Input channels of ``image_guidance``: the RGB image at each scale."""
+
 GUIDANCE_CHANNELS = 4
 """Per-scale guidance of the fill model: log fill, log sparse depth (0 without a point), point mask, log(1 + distance
 to the nearest point in pixels of that scale)."""
@@ -216,9 +219,26 @@ class PointFusion(nn.Module):
         guide = GUIDANCE_CHANNELS if self.uses_fill and cfg.guidance else 0
         for s in range(cfg.num_fusion_nets):
             coarsest = s == cfg.num_fusion_nets - 1  # no previous Fusion-Net feeds it
-            extra = (0 if coarsest else chans[s + 1] + 1) + guide
+            extra = (0 if coarsest else chans[s + 1] + 1) + guide + (IMAGE_CHANNELS if cfg.image_guidance else 0)
             self.nets.append(FusionNet(chans[s] + extra, chans[s], pchans[s], cfg))
         self.feat_proj = nn.ModuleList(nn.Conv2d(chans[s + 1], chans[s], 1) for s in range(cfg.num_fusion_nets - 1))
+        if cfg.image_guidance:
+            with torch.no_grad():
+                for net in self.nets:
+                    net.inp[0].weight[:, -IMAGE_CHANNELS:] = 0
+
+    def load_grown_state_dict(self, state: dict) -> None:
+        """Loads the weights of this network without ``image_guidance`` (a checkpoint trained before it was on):
+        each Fusion-Net's input convolution gets the saved weights for its first input channels and zeros for
+        the image's, so this network computes exactly what the saved one did. Other differences raise."""
+        own = self.state_dict()
+        grown = dict(state)
+        for s, net in enumerate(self.nets):
+            key = f"nets.{s}.inp.0.weight"
+            w, target = state.get(key), own[key]
+            if self.config.image_guidance and w is not None and w.shape[1] == target.shape[1] - IMAGE_CHANNELS:
+                grown[key] = torch.cat([w, w.new_zeros(w.shape[0], IMAGE_CHANNELS, *w.shape[2:])], 1)
+        self.load_state_dict(grown)
 
     @classmethod
     def paper(cls, **overrides) -> "PointFusion":
@@ -289,6 +309,8 @@ class PointFusion(nn.Module):
                 prev_f_proj = None
             if self.uses_fill and self.config.guidance:
                 inp.append(guides[s].to(feats[s].dtype))
+            if self.config.image_guidance:  # last, so that its input weights are the ones a grown load zeroes
+                inp.append((F.avg_pool2d(rgb_p, 2**s) if s else rgb_p).to(feats[s].dtype))
             # logd is log(depth / unit) for the paper's network, the residual on log(fill / unit) for the fill model
             f, logd, c = self.nets[s](torch.cat(inp, 1), prev_f_proj, prev_logd,
                                       projs[s].pix if pts.shape[1] else None, pos, idx, sub_lengths, logz, sub, spread)

@@ -338,9 +338,16 @@ class Trainer:
         d = ckpt.resolve_checkpoint(path)
         saved = self._saved_config(d)
         diff = config_diff(saved, self.cfg).get("model")  # the model section is compared whole
-        if diff is not None:
+        grow = diff is not None and {**diff[0], "image_guidance": True} == {**diff[1], "image_guidance": True} \
+            and not diff[0].get("image_guidance") and diff[1].get("image_guidance")
+        if diff is not None and not grow:
             raise ValueError(f"pointfusion train --init-weights {d}: its model config {diff[0]!r} differs from this "
-                             f"run's {diff[1]!r}; set the same model.* keys")
+                             f"run's {diff[1]!r}; set the same model.* keys (or add only model.image_guidance=true)")
+        if grow:  # the same network plus the image inputs, which start at zero (PointFusion.load_grown_state_dict)
+            weights, _ = ckpt.load_tensors(d, "model")
+            self.model.load_grown_state_dict({k: v.float() if v.is_floating_point() else v
+                                              for k, v in weights.items()})
+            return
         self._load_model_weights(d)
 
     def load_checkpoint(self, path) -> None:
