@@ -28,6 +28,7 @@ V[refine_nol1]="--set loss.l1=0"
 V[refine_s8]="--set model.fill_sectors=8"
 V[refine_lr2]="--set optim.lr=2e-3"
 V[refine_door]="--set data.doorways=0.5"
+V[refine_img]="--set model.image_guidance=true"
 
 IFS=, read -ra NAMES <<< "$VARIANTS"
 [ "$VARIANTS" = none ] && NAMES=()  # only the small model (WITH_SMALL=1): a short call
