@@ -22,7 +22,8 @@ def add_train_parser(sub) -> None:
                         "new run when there is none, PATH = a checkpoint or run folder")
     t.add_argument("--init-weights", dest="init_weights", metavar="NAME|PATH",
                    help="start a new run from a checkpoint's weights (fine-tuning with this run's config: sizes, "
-                        "batch, schedule and data may differ; the model config must match)")
+                        "batch, schedule and data may differ; the model config must match, or add only "
+                        "model.image_guidance=true)")
     t.add_argument("--output-dir", dest="output_dir", help="run folder (config key output_dir)")
     t.add_argument("--max-steps", dest="max_steps", type=int, help="stop after this many steps in all")
     t.add_argument("--max-minutes", dest="max_minutes", type=float, help="stop (with a checkpoint) after this long")

@@ -233,7 +233,7 @@ class PointFusion(nn.Module):
         the image's, so this network computes exactly what the saved one did. Other differences raise."""
         own = self.state_dict()
         grown = dict(state)
-        for s, net in enumerate(self.nets):
+        for s in range(len(self.nets)):
             key = f"nets.{s}.inp.0.weight"
             w, target = state.get(key), own[key]
             if self.config.image_guidance and w is not None and w.shape[1] == target.shape[1] - IMAGE_CHANNELS:

@@ -323,10 +323,12 @@ class Trainer:
         """The training config a checkpoint folder was written with (its config.json)."""
         return config_from_dict(json.loads((d / "config.json").read_text()), source=f"{d / 'config.json'}")
 
-    def _load_model_weights(self, d: Path) -> dict:
-        """Loads checkpoint ``d``'s weights (float32) into the model; returns their index."""
+    def _load_model_weights(self, d: Path, grow: bool = False) -> dict:
+        """Loads checkpoint ``d``'s weights (float32) into the model; returns their index. ``grow``: the checkpoint
+        lacks the image inputs of ``model.image_guidance`` (``PointFusion.load_grown_state_dict``)."""
         weights, index = ckpt.load_tensors(d, "model")
-        self.model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})
+        weights = {k: v.float() if v.is_floating_point() else v for k, v in weights.items()}
+        (self.model.load_grown_state_dict if grow else self.model.load_state_dict)(weights)
         return index
 
     def load_weights(self, path) -> None:
@@ -343,12 +345,7 @@ class Trainer:
         if diff is not None and not grow:
             raise ValueError(f"pointfusion train --init-weights {d}: its model config {diff[0]!r} differs from this "
                              f"run's {diff[1]!r}; set the same model.* keys (or add only model.image_guidance=true)")
-        if grow:  # the same network plus the image inputs, which start at zero (PointFusion.load_grown_state_dict)
-            weights, _ = ckpt.load_tensors(d, "model")
-            self.model.load_grown_state_dict({k: v.float() if v.is_floating_point() else v
-                                              for k, v in weights.items()})
-            return
-        self._load_model_weights(d)
+        self._load_model_weights(d, grow)  # grow: the same network plus image inputs that start at zero
 
     def load_checkpoint(self, path) -> None:
         """Restores weights, optimizer, scheduler, RNG states and the stream position from a checkpoint.
