@@ -22,6 +22,13 @@ from model_checks import add_data_args, add_sweep_args, open_data  # scripts/: t
 GAINS = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1)
 
 
+def gained(fill: torch.Tensor, depth: torch.Tensor, g: float) -> torch.Tensor:
+    """The fill model's depth with its correction scaled by ``g``: fill * exp(g * log(depth / fill)) where there
+    is a fill (> 0), else ``depth``; any shape."""
+    corr = torch.where(fill > 0, depth.clamp_min(1e-12).log() - fill.clamp_min(1e-12).log(), 0.0)
+    return torch.where(fill > 0, fill * torch.exp(g * corr), depth)
+
+
 @torch.no_grad()
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -43,9 +50,8 @@ def main() -> None:
                 pts = _points(p, fr, n, _draw_seed(0, i, pi, n, d))  # pointfusion eval's draw (seed 0)
                 out = run_model(model, fr["rgb"][None], pts[None], K[None])
                 depth, fill = out["depth"].float(), out["fill"].float()
-                corr = torch.where(fill > 0, depth.clamp_min(1e-12).log() - fill.clamp_min(1e-12).log(), 0.0)
                 for g in GAINS:
-                    acc[(p, n, g)].update(torch.where(fill > 0, fill * torch.exp(g * corr), depth), gt[None])
+                    acc[(p, n, g)].update(gained(fill, depth, g), gt[None])
         print(f"frame {i + 1}/{len(frames)}", flush=True)
     rmse = {f"{p}/{n}/{g}": float(acc[(p, n, g)].mean_over_images()["rmse"])
             for p in patterns for n in counts for g in GAINS}

@@ -21,14 +21,10 @@ from pointfusion import ops
 from pointfusion.baselines import linear_fill
 from pointfusion.evaluate import _draw_seed, _points, _uvz
 from pointfusion.inference import run_model
+from correction_gain_study import gained  # scripts/: the same scaled correction
 from model_checks import add_data_args, add_sweep_args, open_data  # scripts/: the same data flags
 
 GAINS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25)
-
-
-def _gained(fill: torch.Tensor, depth: torch.Tensor, g: float) -> torch.Tensor:
-    corr = torch.where(fill > 0, depth.clamp_min(1e-12).log() - fill.clamp_min(1e-12).log(), 0.0)
-    return torch.where(fill > 0, fill * torch.exp(g * corr), depth)
 
 
 def _rmse(pred: torch.Tensor, gt: torch.Tensor) -> float:
@@ -56,7 +52,7 @@ def holdout_errors(model, rgb, pts, K, folds: int, seed: int) -> np.ndarray:
         z = pts[out_i, 2].double()
         depth, fill = res["depth"][0, 0].float(), res["fill"][0, 0].float()
         for gi, g in enumerate(GAINS):
-            err[gi] += float((_gained(fill, depth, g)[v, u].double() - z).pow(2).sum())
+            err[gi] += float((gained(fill, depth, g)[v, u].double() - z).pow(2).sum())
         lin = linear_fill(_uvz(pts[keep], K), shape=(H, W))
         err[-1] += float((torch.from_numpy(np.asarray(lin))[v, u].double() - z).pow(2).sum())
     return err
@@ -85,7 +81,7 @@ def main() -> None:
                     out = run_model(model, rgb[None], pts[None], K[None])
                 depth, fill = out["depth"][0, 0].float(), out["fill"][0, 0].float()
                 g2 = gt.reshape(H, W)
-                per_gain = [_rmse(_gained(fill, depth, g), g2) for g in GAINS]
+                per_gain = [_rmse(gained(fill, depth, g), g2) for g in GAINS]
                 lin = torch.from_numpy(np.asarray(linear_fill(_uvz(pts, K), shape=(H, W)), np.float32))
                 cv = holdout_errors(model, rgb, pts, K, a.folds, seed)
                 pick = int(np.argmin(cv[:-1]))
