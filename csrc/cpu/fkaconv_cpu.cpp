@@ -11,6 +11,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <cstring>
 #include <vector>
 
 #include "pointfusion/checks.h"
@@ -46,41 +47,64 @@ inline void axpy(NI n_, T a, const T* __restrict__ x, T* __restrict__ y) {
   for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
 }
 
-// The three products with the features, register-tiled over channel tiles of kTile<T> (64 bytes, one AVX-512
-// register): for a full tile every accumulator is a compile-time-indexed local array, kept in registers; the
-// last partial tile takes a plain loop. Each output is summed in input order (entries k, then s).
+// The three products with the features are register-tiled on SIMD vectors; each output is summed in input order
+// (entries k, then s), as the references sum it.
+// A SIMD vector of kLanes<T> values (a GCC/Clang vector of 32 bytes: one ymm register on AVX2 and AVX-512,
+// two xmm on the baseline clone; wider generic vectors are lowered through the stack on AVX2). Arithmetic on it
+// is lane-wise with the scalar code's operations and order, so results are bit-identical to a scalar loop;
+// spelling the lanes out keeps GCC from vectorising the wrong loop (over channels, with horizontal sums) once
+// the kernel-size loops are unrolled. The helpers are always inlined: no vector crosses a call, so the ABI note
+// of -Wpsabi does not apply.
+#pragma GCC diagnostic ignored "-Wpsabi"
 template <typename T>
-constexpr int kTile = 64 / int(sizeof(T));
+struct Vec32 {
+  typedef T type __attribute__((vector_size(32)));
+};
+template <typename T>
+using Vec = typename Vec32<T>::type;
+template <typename T>
+constexpr int kLanes = 32 / int(sizeof(T));
+template <typename T>
+__attribute__((always_inline)) inline Vec<T> vload(const T* p) {
+  Vec<T> v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+template <typename T>
+__attribute__((always_inline)) inline void vstore(T* p, const Vec<T>& v) {
+  std::memcpy(p, &v, sizeof v);
+}
 
-// F[s, c] = sum_k A[k, s] xs[k][c] over the valid entries (xs[k] == nullptr: invalid).
-//   a [K, S], xs [K] row pointers into x; out f [S, Cin]
+// F[s, c] = sum_k A[k, s] xs[k][c] over the valid entries (xs[k] == nullptr: invalid), each summed over k in
+// order. Tiled over channels (one vector) and kernel elements (SB at a time, SB accumulators: half of AVX2's ymm
+// registers), so that each feature tile loaded serves SB elements; the last partial channel tile takes a plain loop.
+//   a [K, S], xs [K] row pointers into x; out f [S, Cin], zeros on entry
+template <int SB, typename T>
+inline void aggregate_tile(int64_t S, int64_t s0, int64_t K, const T* a, const T* const* xs, int64_t Cin, int64_t c0,
+                           T* f) {
+  Vec<T> acc[SB];
+  PF_UNROLL
+  for (int i = 0; i < SB; ++i) acc[i] = Vec<T>{};
+  for (int64_t k = 0; k < K; ++k) {
+    if (xs[k] == nullptr) continue;
+    const Vec<T> xv = vload(xs[k] + c0);
+    const T* ak = a + k * S + s0;
+    PF_UNROLL
+    for (int i = 0; i < SB; ++i) acc[i] += xv * ak[i];
+  }
+  PF_UNROLL
+  for (int i = 0; i < SB; ++i) vstore(f + (s0 + i) * Cin + c0, acc[i]);
+}
+
 template <typename T, typename SI>
 inline void aggregate_features(SI S_, int64_t K, const T* a, const T* const* xs, int64_t Cin, T* f) {
   const int S = S_;
-  constexpr int W = kTile<T>;
+  constexpr int W = kLanes<T>;
   int64_t c0 = 0;
   for (; c0 + W <= Cin; c0 += W) {
-    T acc[FkaCap<SI>::value][W];
-    PF_UNROLL
-    for (int s = 0; s < S; ++s) {
-      PF_UNROLL
-      for (int c = 0; c < W; ++c) acc[s][c] = T(0);
-    }
-    for (int64_t k = 0; k < K; ++k) {
-      if (xs[k] == nullptr) continue;
-      const T* xr = xs[k] + c0;
-      PF_UNROLL
-      for (int s = 0; s < S; ++s) {
-        const T as = a[k * S + s];
-        PF_UNROLL
-        for (int c = 0; c < W; ++c) acc[s][c] += as * xr[c];
-      }
-    }
-    PF_UNROLL
-    for (int s = 0; s < S; ++s) {
-      PF_UNROLL
-      for (int c = 0; c < W; ++c) f[s * Cin + c0 + c] = acc[s][c];
-    }
+    int s0 = 0;
+    for (; s0 + 8 <= S; s0 += 8) aggregate_tile<8>(S, s0, K, a, xs, Cin, c0, f);
+    for (; s0 < S; ++s0) aggregate_tile<1>(S, s0, K, a, xs, Cin, c0, f);
   }
   if (c0 == Cin) return;
   for (int64_t k = 0; k < K; ++k) {
@@ -89,40 +113,114 @@ inline void aggregate_features(SI S_, int64_t K, const T* a, const T* const* xs,
   }
 }
 
-// ga[s] = sum_c gft[c, s] xr[c]: one entry's gradient of A, from the row's grad_F transposed (one FMA of
-// S lanes per channel, no horizontal sums).   gft [Cin, S], xr [Cin]; out ga [S]
-template <typename T, typename SI>
-inline void grad_alignment(SI S_, const T* gft, const T* xr, int64_t Cin, T* ga) {
-  const int S = S_;
-  T acc[FkaCap<SI>::value];
+// True for a compile-time kernel size (FixedInt), whose per-entry loops the tiled paths below spell out.
+template <typename SI>
+constexpr bool kFixedS = false;
+template <int V>
+constexpr bool kFixedS<FixedInt<V>> = true;
+
+// The tiled path of grad_alignment: E entries at once, NV tiles of S each, so that every tile of gft loaded
+// serves E entries.   gft [Cin, S], x [E] feature rows; out ga [E] rows of S
+template <int E, int NV, typename T>
+inline void grad_alignment_tile(const T* gft, const T* const* x, int64_t Cin, T* const* ga) {
+  constexpr int W = kLanes<T>, S = NV * W;
+  Vec<T> acc[E][NV];
   PF_UNROLL
-  for (int s = 0; s < S; ++s) acc[s] = T(0);
-  for (int64_t c = 0; c < Cin; ++c) {
-    const T xc = xr[c];
-    const T* g = gft + c * S;
+  for (int e = 0; e < E; ++e) {
     PF_UNROLL
-    for (int s = 0; s < S; ++s) acc[s] += g[s] * xc;
+    for (int v = 0; v < NV; ++v) acc[e][v] = Vec<T>{};
+  }
+  for (int64_t c = 0; c < Cin; ++c) {
+    Vec<T> g[NV];
+    PF_UNROLL
+    for (int v = 0; v < NV; ++v) g[v] = vload(gft + c * S + v * W);
+    PF_UNROLL
+    for (int e = 0; e < E; ++e) {
+      const T xc = x[e][c];
+      PF_UNROLL
+      for (int v = 0; v < NV; ++v) acc[e][v] += g[v] * xc;
+    }
   }
   PF_UNROLL
-  for (int s = 0; s < S; ++s) ga[s] = acc[s];
+  for (int e = 0; e < E; ++e) {
+    PF_UNROLL
+    for (int v = 0; v < NV; ++v) vstore(ga[e] + v * W, acc[e][v]);
+  }
 }
 
-// gx[c] += sum_s a[s] gf[s, c] for c in [c0, c1): one entry's contribution to grad_x.
+// ga[k, s] = sum_c gft[c, s] xs[k][c]: every entry's gradient of A, from the row's grad_F transposed; zero at
+// the invalid entries (xs[k] == nullptr). Each output is summed over c in order. A compile-time S that is a
+// multiple of the tile takes the tiled path (the valid entries a few at a time, listed in `order`), any other S
+// a plain loop (one FMA of S lanes per channel, no horizontal sums).
+//   gft [Cin, S], xs [K]; out ga [K, S]; scratch order [K]
+template <typename T, typename SI>
+inline void grad_alignment(SI S_, int64_t K, const T* gft, const T* const* xs, int64_t Cin, T* ga, int64_t* order) {
+  const int S = S_;
+  int64_t n = 0;
+  for (int64_t k = 0; k < K; ++k) {
+    if (xs[k] != nullptr) {
+      order[n++] = k;
+    } else {
+      for (int s = 0; s < S; ++s) ga[k * S + s] = T(0);
+    }
+  }
+  if constexpr (kFixedS<SI> && int(SI{}) % kLanes<T> == 0) {
+    constexpr int NV = int(SI{}) / kLanes<T>;
+    constexpr int E = NV >= 8 ? 1 : 8 / NV;  // at most 8 accumulators: half of AVX2's 16 ymm registers
+    int64_t i = 0;
+    for (; i + E <= n; i += E) {
+      const T* x[E];
+      T* out[E];
+      for (int e = 0; e < E; ++e) {
+        x[e] = xs[order[i + e]];
+        out[e] = ga + order[i + e] * S;
+      }
+      grad_alignment_tile<E, NV>(gft, x, Cin, out);
+    }
+    for (; i < n; ++i) {
+      const T* x[1] = {xs[order[i]]};
+      T* out[1] = {ga + order[i] * S};
+      grad_alignment_tile<1, NV>(gft, x, Cin, out);
+    }
+  } else {
+    for (int64_t i = 0; i < n; ++i) {
+      const T* xr = xs[order[i]];
+      T* g_out = ga + order[i] * S;
+      T acc[FkaCap<SI>::value];
+      for (int s = 0; s < S; ++s) acc[s] = T(0);
+      for (int64_t c = 0; c < Cin; ++c) {
+        const T xc = xr[c];
+        const T* g = gft + c * S;
+        for (int s = 0; s < S; ++s) acc[s] += g[s] * xc;
+      }
+      for (int s = 0; s < S; ++s) g_out[s] = acc[s];
+    }
+  }
+}
+
+// gx[c] += sum_s a[s] gf[s, c] for c in [c0, c1): one entry's contribution to grad_x, summed over s in order.
+// Four tiles at a time (independent accumulators), then single tiles, then a scalar tail.
 template <typename T>
 inline void grad_features(int64_t S, const T* a, const T* gf, int64_t Cin, int64_t c0, int64_t c1, T* gx) {
-  constexpr int W = kTile<T>;
+  constexpr int W = kLanes<T>;
   int64_t c = c0;
-  for (; c + W <= c1; c += W) {
-    T acc[W];
+  for (; c + 4 * W <= c1; c += 4 * W) {
+    Vec<T> acc[4];
     PF_UNROLL
-    for (int i = 0; i < W; ++i) acc[i] = gx[c + i];
+    for (int i = 0; i < 4; ++i) acc[i] = vload(gx + c + i * W);
     for (int64_t s = 0; s < S; ++s) {
       const T as = a[s];
+      const T* g = gf + s * Cin + c;
       PF_UNROLL
-      for (int i = 0; i < W; ++i) acc[i] += as * gf[s * Cin + c + i];
+      for (int i = 0; i < 4; ++i) acc[i] += vload(g + i * W) * as;
     }
     PF_UNROLL
-    for (int i = 0; i < W; ++i) gx[c + i] = acc[i];
+    for (int i = 0; i < 4; ++i) vstore(gx + c + i * W, acc[i]);
+  }
+  for (; c + W <= c1; c += W) {
+    Vec<T> acc = vload(gx + c);
+    for (int64_t s = 0; s < S; ++s) acc += vload(gf + s * Cin + c) * a[s];
+    vstore(gx + c, acc);
   }
   for (; c < c1; ++c) {
     T v = gx[c];
@@ -154,10 +252,12 @@ struct Row {
   std::vector<T> G, gg;             // [S] sum_k of a grad z, grad of a pool
   std::vector<const T*> xs;         // [K] feature rows of the valid entries (nullptr: invalid)
   std::vector<T> gft;               // [Cin, S] the row's grad_F transposed (aggregate backward)
+  std::vector<T> ga;                // grad A (aggregate backward)
+  std::vector<int64_t> order;       // [K] the valid entries (aggregate backward)
   Row(int64_t K_, int64_t S_, int64_t Cin = 0)
       : K(K_), S(S_), u(K_ * 3), w(K_), valid(K_), z1(K_ * S_), h1(K_ * S_), z2(K_ * S_), h2(K_ * S_), z3(K_ * S_),
         a(K_ * S_), g1(S_), g2(S_), c2(S_), c3(S_), am1(S_), am2(S_), gz3(K_ * S_), gh(K_ * S_), gz(K_ * S_), gw(K_),
-        G(S_), gg(S_), xs(K_), gft(Cin * S_) {}
+        G(S_), gg(S_), xs(K_), gft(Cin * S_), ga(K_ * S_), order(K_) {}
 };
 
 template <typename T>
@@ -237,11 +337,40 @@ void acc_pooled_layer(SI S_, Row<T>& r, const std::vector<T>& gz, const std::vec
   T G[FkaCap<SI>::value];
   for (int s = 0; s < S; ++s) G[s] = T(0);
   for (int64_t k = 0; k < r.K; ++k) {
-    const T* gzk = &gz[k * S];
-    const T* hk = &h[k * S];
-    for (int s = 0; s < S; ++s) {
-      G[s] += gzk[s];
-      axpy(S, gzk[s], hk, acc + s * 2 * S);
+    for (int s = 0; s < S; ++s) G[s] += gz[k * S + s];
+  }
+  if constexpr (kFixedS<SI> && int(SI{}) % kLanes<T> == 0) {
+    // s outermost (the rows of acc are independent), four rows' accumulators in registers across the entries:
+    // the same sums in the same order as the plain loop below, without a store and reload per entry.
+    constexpr int NV = int(SI{}) / kLanes<T>, SB = NV >= 4 ? 1 : 4 / NV;
+    static_assert(int(SI{}) % SB == 0);
+    for (int s0 = 0; s0 < S; s0 += SB) {
+      Vec<T> a[SB][NV];
+      PF_UNROLL
+      for (int i = 0; i < SB; ++i) {
+        PF_UNROLL
+        for (int v = 0; v < NV; ++v) a[i][v] = vload(acc + (s0 + i) * 2 * S + v * kLanes<T>);
+      }
+      for (int64_t k = 0; k < r.K; ++k) {
+        Vec<T> hk[NV];
+        PF_UNROLL
+        for (int v = 0; v < NV; ++v) hk[v] = vload(&h[k * S + v * kLanes<T>]);
+        PF_UNROLL
+        for (int i = 0; i < SB; ++i) {
+          const T gzs = gz[k * S + s0 + i];
+          PF_UNROLL
+          for (int v = 0; v < NV; ++v) a[i][v] += hk[v] * gzs;
+        }
+      }
+      PF_UNROLL
+      for (int i = 0; i < SB; ++i) {
+        PF_UNROLL
+        for (int v = 0; v < NV; ++v) vstore(acc + (s0 + i) * 2 * S + v * kLanes<T>, a[i][v]);
+      }
+    }
+  } else {
+    for (int64_t k = 0; k < r.K; ++k) {
+      for (int s = 0; s < S; ++s) axpy(S, gz[k * S + s], &h[k * S], acc + s * 2 * S);
     }
   }
   for (int s = 0; s < S; ++s) {
@@ -394,13 +523,10 @@ PF_CPU_CLONES void backward_chunks(const Job<T>& j, SI S, int64_t begin, int64_t
         for (int s = 0; s < S; ++s) {
           for (int64_t c = 0; c < Cin; ++c) r.gft[c * S + s] = gf[s * Cin + c];
         }
+        for (int64_t k = 0; k < K; ++k) r.xs[k] = r.valid[k] ? j.x + (b * N + ids[k]) * Cin : nullptr;
+        grad_alignment(S, K, r.gft.data(), r.xs.data(), Cin, r.ga.data(), r.order.data());
         for (int64_t k = 0; k < K; ++k) {
-          T ga[FkaCap<SI>::value];
-          if (r.valid[k]) {
-            grad_alignment(S, r.gft.data(), j.x + (b * N + ids[k]) * Cin, Cin, ga);
-          } else {
-            for (int s = 0; s < S; ++s) ga[s] = T(0);
-          }
+          const T* ga = &r.ga[k * S];
           for (int s = 0; s < S; ++s) {
             const T z = r.z3[k * S + s];
             r.gw[k] += ga[s] * fka_relu(z);
