@@ -118,6 +118,11 @@ template <typename SI>
 constexpr bool kFixedS = false;
 template <int V>
 constexpr bool kFixedS<FixedInt<V>> = true;
+// True where the tiled paths apply: a compile-time S that is a multiple of the lanes, kNV<T, SI> vectors per row.
+template <typename T, typename SI>
+constexpr bool kVecS = kFixedS<SI> && FkaCap<SI>::value % kLanes<T> == 0;
+template <typename T, typename SI>
+constexpr int kNV = FkaCap<SI>::value / kLanes<T>;
 
 // The tiled path of grad_alignment: E entries at once, NV tiles of S each, so that every tile of gft loaded
 // serves E entries.   gft [Cin, S], x [E] feature rows; out ga [E] rows of S
@@ -164,8 +169,8 @@ inline void grad_alignment(SI S_, int64_t K, const T* gft, const T* const* xs, i
       for (int s = 0; s < S; ++s) ga[k * S + s] = T(0);
     }
   }
-  if constexpr (kFixedS<SI> && int(SI{}) % kLanes<T> == 0) {
-    constexpr int NV = int(SI{}) / kLanes<T>;
+  if constexpr (kVecS<T, SI>) {
+    constexpr int NV = kNV<T, SI>;
     constexpr int E = NV >= 8 ? 1 : 8 / NV;  // at most 8 accumulators: half of AVX2's 16 ymm registers
     int64_t i = 0;
     for (; i + E <= n; i += E) {
@@ -339,11 +344,11 @@ void acc_pooled_layer(SI S_, Row<T>& r, const std::vector<T>& gz, const std::vec
   for (int64_t k = 0; k < r.K; ++k) {
     for (int s = 0; s < S; ++s) G[s] += gz[k * S + s];
   }
-  if constexpr (kFixedS<SI> && int(SI{}) % kLanes<T> == 0) {
+  if constexpr (kVecS<T, SI>) {
     // s outermost (the rows of acc are independent), four rows' accumulators in registers across the entries:
     // the same sums in the same order as the plain loop below, without a store and reload per entry.
-    constexpr int NV = int(SI{}) / kLanes<T>, SB = NV >= 4 ? 1 : 4 / NV;
-    static_assert(int(SI{}) % SB == 0);
+    constexpr int NV = kNV<T, SI>, SB = NV >= 4 ? 1 : 4 / NV;
+    static_assert(FkaCap<SI>::value % SB == 0);
     for (int s0 = 0; s0 < S; s0 += SB) {
       Vec<T> a[SB][NV];
       PF_UNROLL
@@ -374,7 +379,7 @@ void acc_pooled_layer(SI S_, Row<T>& r, const std::vector<T>& gz, const std::vec
     }
   }
   for (int s = 0; s < S; ++s) {
-    axpy(S, G[s], g.data(), acc + s * 2 * S + S);
+    axpy(S_, G[s], g.data(), acc + s * 2 * S + S);
     r.G[s] = G[s];
   }
 }
@@ -419,11 +424,32 @@ void backward_layers_1_2(SI S, Row<T>& r, const Weights<T>& p, int64_t b, const 
   route_pool(S, r, r.h1, r.am1);
   norm_backward(S, r, p.norm1 + b * 3 * S, r.z1, acc + L.norm1);
   T g_fc1[3][FkaCap<SI>::value];  // transposed, [3, S]: vectorised over s
-  for (int d = 0; d < 3; ++d) {
-    for (int s = 0; s < S; ++s) g_fc1[d][s] = T(0);
+  if constexpr (kVecS<T, SI>) {  // the same sums, in registers across the entries
+    constexpr int NV = kNV<T, SI>, W = kLanes<T>;
+    Vec<T> g[3][NV];
+    for (int d = 0; d < 3; ++d) {
+      for (int v = 0; v < NV; ++v) g[d][v] = Vec<T>{};
+    }
+    for (int64_t k = 0; k < K; ++k) {
+      PF_UNROLL
+      for (int v = 0; v < NV; ++v) {
+        const Vec<T> gz = vload(&r.gz[k * S + v * W]);
+        PF_UNROLL
+        for (int d = 0; d < 3; ++d) g[d][v] += gz * r.u[3 * k + d];
+      }
+    }
+    for (int d = 0; d < 3; ++d) {
+      for (int v = 0; v < NV; ++v) vstore(g_fc1[d] + v * W, g[d][v]);
+    }
+  } else {
+    for (int d = 0; d < 3; ++d) {
+      for (int s = 0; s < S; ++s) g_fc1[d][s] = T(0);
+    }
+    for (int64_t k = 0; k < K; ++k) {
+      for (int d = 0; d < 3; ++d) axpy(S, r.u[3 * k + d], &r.gz[k * S], g_fc1[d]);
+    }
   }
   for (int64_t k = 0; k < K; ++k) {
-    for (int d = 0; d < 3; ++d) axpy(S, r.u[3 * k + d], &r.gz[k * S], g_fc1[d]);
     T g3[3] = {T(0), T(0), T(0)};
     fka_linear_t_acc(S, 3, p.fc1, 3, 0, &r.gz[k * S], g3);
     for (int d = 0; d < 3; ++d) gu[3 * k + d] = r.valid[k] ? g3[d] : T(0);
