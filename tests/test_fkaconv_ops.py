@@ -17,9 +17,10 @@ from fkaconv_cases import (AGG_ARGS, DT, STATS_ARGS, TOL, fkaconv_aggregate_refe
 from op_tester import ErrorCase, OpSpec, OpTester, Sample
 
 # value and gradient samples: the default rows (M * K = 32, missing entries, a row without any valid entry), S = 4,
-# K above and Cin not a multiple of 8, and one neighbour per row
+# K above and Cin not a multiple of 8, one neighbour per row, and Cin = 70 across the CPU kernels' SIMD tiles
+# (blocks of four vectors, single vectors and a scalar tail, csrc/cpu/fkaconv_cpu.cpp)
 SHAPES = [dict(), dict(S=4, seed=1), dict(B=3, M=17, K=20, N=30, Cin=5, seed=2),
-          dict(B=1, M=3, K=1, N=2, Cin=1, seed=3)]
+          dict(B=1, M=3, K=1, N=2, Cin=1, seed=3), dict(B=2, M=9, K=16, N=40, Cin=70, seed=4)]
 # parity: every lane/channel loop shape of the CUDA kernels, (K, Cin, M): K below, at and above the warp size, Cin not
 # a multiple of 32
 PARITY_SHAPES = [(1, 1, 50), (16, 64, 300), (20, 70, 65), (33, 32, 40), (70, 5, 17)]
@@ -120,6 +121,23 @@ class TestFKAConvStatsOp(OpTester):
 class TestFKAConvAggregateOp(OpTester):
     spec = _spec("fkaconv_aggregate", AGG_ARGS, fkaconv_aggregate_reference, (0, 1, 2, 4, 5, 6, 7, 8), AGGREGATE_ERRORS,
                  _aggregate_backward_opcheck)
+
+
+@pytest.mark.parametrize("Cin", [8, 70])
+def test_aggregate_cpu_float32_simd_tiles(Cin):
+    # float32 has twice the lanes of float64: its SIMD tiles of the CPU kernels against the float64 oracle (float32
+    # rounding of the MLP: measured <= 1e-4 of |value| + 1, values up to ~500)
+    t = op_inputs(B=2, M=9, K=16, N=40, Cin=Cin, seed=5, dtype=torch.float32, requires_grad=True)
+    args = [t[k] for k in AGG_ARGS]
+    ref_args = [a.detach().double().requires_grad_() if a.dtype.is_floating_point else a for a in args]
+    F, want = torch.ops.pointfusion.fkaconv_aggregate(*args), fkaconv_aggregate_reference(*ref_args)
+    assert_close(F.double(), want, rtol=2e-4, atol=2e-4)
+    g = torch.randn(F.shape, generator=torch.Generator().manual_seed(6), dtype=torch.float64)
+    diff = [0, 1, 2, 4, 5, 6, 7, 8]  # every floating-point argument
+    got = torch.autograd.grad(F, [args[i] for i in diff], g.float())
+    ref = torch.autograd.grad(want, [ref_args[i] for i in diff], g)
+    for i, a, b in zip(diff, got, ref):
+        assert_close(a.double(), b, rtol=2e-4, atol=2e-4, msg=lambda m, i=i: f"grad of {AGG_ARGS[i]}: {m}")
 
 
 def test_fkaconv_double_backward_fails_clearly():
