@@ -47,14 +47,13 @@ inline void axpy(NI n_, T a, const T* __restrict__ x, T* __restrict__ y) {
   for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
 }
 
-// The three products with the features are register-tiled on SIMD vectors; each output is summed in input order
-// (entries k, then s), as the references sum it.
-// A SIMD vector of kLanes<T> values (a GCC/Clang vector of 32 bytes: one ymm register on AVX2 and AVX-512,
-// two xmm on the baseline clone; wider generic vectors are lowered through the stack on AVX2). Arithmetic on it
-// is lane-wise with the scalar code's operations and order, so results are bit-identical to a scalar loop;
-// spelling the lanes out keeps GCC from vectorising the wrong loop (over channels, with horizontal sums) once
-// the kernel-size loops are unrolled. The helpers are always inlined: no vector crosses a call, so the ABI note
-// of -Wpsabi does not apply.
+// The three products with the features and the pooled layers' weight gradients are register-tiled on SIMD
+// vectors of kLanes<T> values: GCC/Clang vectors of 32 bytes (docs/build.md, rule 4), one ymm register on AVX2
+// and AVX-512, two xmm on the baseline clone; wider generic vectors are lowered through the stack on AVX2.
+// Arithmetic on them is lane-wise with the scalar code's operations and order (each output summed over entries
+// k, then s, as the references sum it; no fused multiply-adds), so results are bit-identical to plain loops.
+// Plain loops were slower: with the kernel-size loops unrolled, GCC vectorised the channel loop instead, with
+// horizontal sums. The helpers are always inlined: no vector crosses a call, so -Wpsabi's ABI note does not apply.
 #pragma GCC diagnostic ignored "-Wpsabi"
 template <typename T>
 struct Vec32 {
@@ -155,8 +154,8 @@ inline void grad_alignment_tile(const T* gft, const T* const* x, int64_t Cin, T*
 
 // ga[k, s] = sum_c gft[c, s] xs[k][c]: every entry's gradient of A, from the row's grad_F transposed; zero at
 // the invalid entries (xs[k] == nullptr). Each output is summed over c in order. A compile-time S that is a
-// multiple of the tile takes the tiled path (the valid entries a few at a time, listed in `order`), any other S
-// a plain loop (one FMA of S lanes per channel, no horizontal sums).
+// multiple of the lanes takes the tiled path (the valid entries a few at a time, listed in `order`), any other
+// S a plain loop (one multiply-add of S lanes per channel, no horizontal sums).
 //   gft [Cin, S], xs [K]; out ga [K, S]; scratch order [K]
 template <typename T, typename SI>
 inline void grad_alignment(SI S_, int64_t K, const T* gft, const T* const* xs, int64_t Cin, T* ga, int64_t* order) {
@@ -257,7 +256,7 @@ struct Row {
   std::vector<T> G, gg;             // [S] sum_k of a grad z, grad of a pool
   std::vector<const T*> xs;         // [K] feature rows of the valid entries (nullptr: invalid)
   std::vector<T> gft;               // [Cin, S] the row's grad_F transposed (aggregate backward)
-  std::vector<T> ga;                // grad A (aggregate backward)
+  std::vector<T> ga;                // [K, S] grad A (aggregate backward)
   std::vector<int64_t> order;       // [K] the valid entries (aggregate backward)
   Row(int64_t K_, int64_t S_, int64_t Cin = 0)
       : K(K_), S(S_), u(K_ * 3), w(K_), valid(K_), z1(K_ * S_), h1(K_ * S_), z2(K_ * S_), h2(K_ * S_), z3(K_ * S_),
