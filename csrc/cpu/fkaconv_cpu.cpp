@@ -344,8 +344,8 @@ void acc_pooled_layer(SI S_, Row<T>& r, const std::vector<T>& gz, const std::vec
     for (int s = 0; s < S; ++s) G[s] += gz[k * S + s];
   }
   if constexpr (kVecS<T, SI>) {
-    // s outermost (the rows of acc are independent), four rows' accumulators in registers across the entries:
-    // the same sums in the same order as the plain loop below, without a store and reload per entry.
+    // s outermost (the rows of acc are independent), SB rows (four vectors) of accumulators in registers across
+    // the entries: the same sums in the same order as the plain loop below, without a store and reload per entry.
     constexpr int NV = kNV<T, SI>, SB = NV >= 4 ? 1 : 4 / NV;
     static_assert(FkaCap<SI>::value % SB == 0);
     for (int s0 = 0; s0 < S; s0 += SB) {
