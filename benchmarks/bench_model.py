@@ -5,7 +5,8 @@ peak memory, and a profile of which ops take the time. Prints tables, writes ben
 
 Suites:
   latency  eval forward (``torch.no_grad``), 228x304 and 352x1216, N in {0, 32, 500, 5000}, batch 1 and 8,
-           float32 and bf16 autocast, eager.
+           float32 and bf16 autocast, eager; on the CPU 228x304 with 0 and 500 points at batch 1, in NCHW and
+           channels-last (the layout ``load_model`` gives there).
   train    forward + backward + Adam step, batch 32 (8 on the CPU) at 228x304 with 500 points: images/s, peak memory.
   compile  eval forward under ``torch.compile(fullgraph=True)``: mode "default" and "reduce-overhead" (CUDA graphs),
            228x304 with 500 points at batch 1 (the <= 5 ms target), float32 and bf16.
@@ -62,6 +63,10 @@ def suite_latency(model, device, quick):
     batches = [1, 8]
     if quick or device == "cpu":
         sizes, counts, batches = [(228, 304)], [0, 500], [1]
+    # on the CPU both layouts: load_model makes the model channels-last there (oneDNN's faster layout)
+    layouts = {"eager": torch.contiguous_format}
+    if device == "cpu":
+        layouts["eager channels-last"] = torch.channels_last
     rows = []
     model.eval()
     for H, W in sizes:
@@ -69,12 +74,16 @@ def suite_latency(model, device, quick):
             for B in batches:
                 rgb, pts, K, _ = make_batch(B, H, W, N, device)
                 for dtype in (torch.float32, torch.bfloat16):
-                    def fwd():
-                        with torch.no_grad(), amp_ctx(device, dtype):
-                            return model(rgb, pts, K)["depth"]
-                    row = Row(f"B{B} {H}x{W} N{N} {dname(dtype)}", "eager",
-                              dict(B=B, H=H, W=W, N=N, dtype=dname(dtype)))
-                    rows.append(_run(row, fwd, device, 0.3, B))
+                    for mode, layout in layouts.items():
+                        model.to(memory_format=layout)
+
+                        def fwd():
+                            with torch.no_grad(), amp_ctx(device, dtype):
+                                return model(rgb, pts, K)["depth"]
+                        row = Row(f"B{B} {H}x{W} N{N} {dname(dtype)}", mode,
+                                  dict(B=B, H=H, W=W, N=N, dtype=dname(dtype)))
+                        rows.append(_run(row, fwd, device, 0.3 if device == "cuda" else 3.0, B))  # CPU: noisier
+    model.to(memory_format=torch.contiguous_format)
     return rows
 
 

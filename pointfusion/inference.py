@@ -108,7 +108,9 @@ def load_model(name_or_path: Union[str, Path, None] = None, *, device: Union[str
         verify: check the shards' SHA-256 against the index.
 
     Returns:
-        :class:`pointfusion.models.PointFusion` with the architecture recorded in the checkpoint.
+        :class:`pointfusion.models.PointFusion` with the architecture recorded in the checkpoint; on the CPU its
+        weights are channels-last (the layout oneDNN's convolutions run fastest in; outputs equal to float32
+        rounding either way).
 
     Raises:
         FileNotFoundError: no such checkpoint (or none shipped, for None).
@@ -139,7 +141,11 @@ def load_model(name_or_path: Union[str, Path, None] = None, *, device: Union[str
                                    f"missing {missing[:5]}{'...' if len(missing) > 5 else ''}, unexpected "
                                    f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''}")
     model.trained_image_size = _trained_image_size(d)
-    return model.to(_device(device)).eval()
+    dev = _device(device)
+    model = model.to(dev)
+    if dev.type == "cpu":  # oneDNN's convolutions are faster channels-last (models.pointfusion.cat_channels)
+        model = model.to(memory_format=torch.channels_last)
+    return model.eval()
 
 
 def _trained_image_size(d: Path) -> Optional[tuple]:

@@ -230,6 +230,48 @@ def test_compile_fullgraph(cap):
     torch.testing.assert_close(compiled(rgb, pts, K)["depth"], eager, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("N", [0, 40])
+def test_channels_last_matches_nchw(N):
+    """The model moved to channels-last in eval mode (what load_model gives on the CPU) against the same weights in
+    NCHW, and its feature maps stay channels-last (cat_channels). Training stays NCHW: there BatchNorm's batch
+    statistics in channels-last differ by ~2e-4 relative (against 1e-5 between two NCHW convolution backends)."""
+    torch.manual_seed(0)
+    nchw = perturb_depth_heads(small()).eval()
+    nhwc = small().eval()
+    nhwc.load_state_dict(nchw.state_dict())
+    nhwc.to(memory_format=torch.channels_last)
+    H, W = 48, 64
+    K = camera(2, H, W)
+    rgb, pts = torch.rand(2, 3, H, W), points_in_view(2, N, K, H, W)
+    seen = []
+    nhwc.nets[0].inp.register_forward_pre_hook(lambda m, a: seen.append(a[0].is_contiguous(
+        memory_format=torch.channels_last) and not a[0].is_contiguous()))
+    with torch.no_grad():
+        ref, out = nchw(rgb, pts, K), nhwc(rgb, pts, K)
+    assert seen == [True]  # the finest Fusion-Net's input: no convolution converts its input back
+    for key in ("depth", "gate", "fill"):
+        torch.testing.assert_close(out[key], ref[key], rtol=1e-5, atol=1e-6)
+
+
+def test_cat_channels_keeps_channels_last():
+    from pointfusion.models.pointfusion import cat_channels
+
+    cl = torch.channels_last
+    a, depth, b = torch.rand(2, 8, 5, 7).contiguous(memory_format=cl), torch.rand(2, 1, 5, 7), torch.rand(2, 3, 5, 7)
+    out = cat_channels([a, depth, b])  # a 1-channel map and an NCHW one after a channels-last one
+    assert out.is_contiguous(memory_format=cl) and not out.is_contiguous()
+    assert torch.equal(out, torch.cat([a, depth, b], 1))
+    assert torch.cat([a, depth, b], 1).is_contiguous()  # what torch.cat alone gives (the reason for cat_channels)
+    nchw = cat_channels([b, depth, a])  # an NCHW first map: plain torch.cat
+    assert nchw.is_contiguous() and torch.equal(nchw, torch.cat([b, depth, a], 1))
+
+
+def test_load_model_is_channels_last_on_the_cpu():
+    model = pointfusion.load_model("pointfusion-small", device="cpu")
+    w = model.stem_rgbd[0][0].weight
+    assert w.is_contiguous(memory_format=torch.channels_last) and not w.is_contiguous()
+
+
 @pytest.mark.cuda
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 @pytest.mark.parametrize("N", [0, 40])

@@ -53,6 +53,30 @@ def conv_bn_relu(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
+def cat_channels(maps: list[Tensor]) -> Tensor:
+    """``torch.cat(maps, 1)`` of [B, C_i, H, W] maps, in the first map's layout when that is channels-last.
+
+    A model moved to channels-last (:func:`pointfusion.load_model` does it on the CPU, where oneDNN's convolutions
+    are faster in it: 72 -> 54 ms at 228x304 without points, 131 -> 108 ms with 500, width 0.25, 2 AVX2 cores;
+    docs/results.md, session 15) makes channels-last feature maps, but a 1-channel map (a depth) has both layouts'
+    strides and then torch.cat falls back to NCHW, which the next convolution would convert back: a full copy per
+    layer. Training stays NCHW (the trainer does not convert): there channels-last is no faster on the CPU and
+    BatchNorm's batch statistics in it differ from NCHW by ~2e-4 relative."""
+    first = maps[0]
+    if first.is_contiguous() or not first.is_contiguous(memory_format=torch.channels_last):
+        return torch.cat(maps, 1)
+    return torch.cat([_nhwc_strides(m) for m in maps], 1)
+
+
+def _nhwc_strides(m: Tensor) -> Tensor:
+    """``m`` [B, C, H, W] with channels-last strides; for C = 1 a view (the same bytes; ``contiguous`` would keep
+    the NCHW strides, which torch.cat reads as NCHW)."""
+    if m.shape[1] == 1:
+        B, _, H, W = m.shape
+        return m.reshape(B, H, W, 1).permute(0, 3, 1, 2)
+    return m.contiguous(memory_format=torch.channels_last)
+
+
 def upsample_stride(x: Tensor, size: tuple[int, int]) -> Tensor:
     """Upsampling consistent with stride-2 downsampling: coarse pixel i lands on fine pixel 2i (bilinear in
     between, replicated past the last coarse pixel)."""
@@ -150,7 +174,7 @@ class FusionNet(nn.Module):
         if prev_feat is not None:
             f = f + prev_feat
         # refinement
-        logd = logd0 + self.refine(torch.cat([f, logd0], 1))
+        logd = logd0 + self.refine(cat_channels([f, logd0]))
         return f, logd, c
 
 
@@ -291,7 +315,9 @@ class PointFusion(nn.Module):
                                                    points_lengths=sub_lengths).idx[..., 0].clamp_min(0)
         logz = torch.log((pts3[..., 2] / u).clamp_min(1e-6)) if self.config.point_depth_feature else None
 
-        x = torch.cat([self.stem_sparse(sparse_in), self.stem_rgbd(torch.cat([rgb_p, sparse_in], 1))], 1)
+        if self.stem_rgbd[0][0].weight.is_contiguous(memory_format=torch.channels_last):  # see cat_channels
+            rgb_p = rgb_p.contiguous(memory_format=torch.channels_last)
+        x = cat_channels([self.stem_sparse(sparse_in), self.stem_rgbd(cat_channels([rgb_p, sparse_in]))])
         feats = []
         for layer in self.pyramid:
             x = layer(x)
@@ -312,7 +338,7 @@ class PointFusion(nn.Module):
             if self.config.image_guidance:  # last, so that its input weights are the ones a grown load zeroes
                 inp.append((F.avg_pool2d(rgb_p, 2**s) if s else rgb_p).to(feats[s].dtype))
             # logd is log(depth / unit) for the paper's network, the residual on log(fill / unit) for the fill model
-            f, logd, c = self.nets[s](torch.cat(inp, 1), prev_f_proj, prev_logd,
+            f, logd, c = self.nets[s](cat_channels(inp), prev_f_proj, prev_logd,
                                       projs[s].pix if pts.shape[1] else None, pos, idx, sub_lengths, logz, sub, spread)
             out = logd if logfill[s] is None else logfill[s] + logd.float()
             out = out.clamp(-self.config.max_log_depth, self.config.max_log_depth)
