@@ -57,8 +57,8 @@ def cat_channels(maps: list[Tensor]) -> Tensor:
     """``torch.cat(maps, 1)`` of [B, C_i, H, W] maps, in the first map's layout when that is channels-last.
 
     A model moved to channels-last (:func:`pointfusion.load_model` does it on the CPU, where oneDNN's convolutions
-    are faster in it: 72 -> 54 ms at 228x304 without points, 131 -> 108 ms with 500, width 0.25, 2 AVX2 cores;
-    docs/results.md, session 15) makes channels-last feature maps, but a 1-channel map (a depth) has both layouts'
+    are faster in it: the shipped small model at 228x304 on 2 AVX2 cores 98 -> 73 ms without points, 138 -> 120 ms
+    with 500; docs/results.md, session 15) makes channels-last feature maps, but a 1-channel map (a depth) has both layouts'
     strides and then torch.cat falls back to NCHW, which the next convolution would convert back: a full copy per
     layer. Training stays NCHW (the trainer does not convert): there channels-last is no faster on the CPU and
     BatchNorm's batch statistics in it differ from NCHW by ~2e-4 relative."""
