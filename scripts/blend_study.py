@@ -10,18 +10,15 @@ the partner is worth an input of the model. Partners: ``linear`` and ``ipbasic``
 from __future__ import annotations
 
 import argparse
-import itertools
-import json
 
 import numpy as np
 import torch
 
 import pointfusion
 from pointfusion.baselines import densify_fill, ipbasic_fill, linear_fill
-from pointfusion.evaluate import _draw_seed, _points, _run_baseline, _uvz
+from pointfusion.evaluate import _run_baseline, _uvz
 from pointfusion.inference import run_model
-from pointfusion.metrics import MetricAccumulator
-from model_checks import add_data_args, add_sweep_args, open_data  # scripts/: the same data flags
+from model_checks import add_data_args, add_sweep_args, open_data, report_variants, sweep_variants  # scripts/
 
 WEIGHTS = (0.0, 0.25, 0.4, 0.5, 0.6, 0.75, 1.0)
 
@@ -40,7 +37,6 @@ def partner_fill(spec: str):
         if len(uvz) else None
 
 
-@torch.no_grad()
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_data_args(ap)
@@ -52,35 +48,17 @@ def main() -> None:
     partner = partner_fill(a.partner)
     frames = open_data(a)
     model = pointfusion.load_model(a.checkpoint, device="cpu")
-    new = MetricAccumulator.kitti if a.kitti else MetricAccumulator.nyu
-    patterns, counts = a.patterns.split(","), [int(c) for c in a.counts.split(",")]
-    acc = {(p, n, w): new() for p in patterns for n in counts for w in WEIGHTS}
-    for i in range(len(frames)):
-        fr = frames[i]
-        gt, K = fr["depth"].float(), fr["intrinsics"].float()
-        for pi, p in enumerate(patterns):
-            for n, d in itertools.product(counts, range(a.draws)):
-                pts = _points(p, fr, n, _draw_seed(0, i, pi, n, d))  # pointfusion eval's draw (seed 0)
-                depth = run_model(model, fr["rgb"][None], pts[None], K[None])["depth"].float()
-                lin = partner(_uvz(pts, K), tuple(gt.shape[-2:]))
-                if lin is None:
-                    continue
-                lin = torch.from_numpy(np.asarray(lin, np.float32)).view_as(depth)
-                for w in WEIGHTS:
-                    acc[(p, n, w)].update(w * depth + (1 - w) * lin, gt[None])
-        print(f"frame {i + 1}/{len(frames)}", flush=True)
-    rmse = {f"{p}/{n}/{w}": float(acc[(p, n, w)].mean_over_images()["rmse"])
-            for p in patterns for n in counts for w in WEIGHTS}
-    print("| cell | " + " | ".join(f"w = {w:g}" for w in WEIGHTS) + " |")
-    print("|---|" + "---|" * len(WEIGHTS))
-    for p, n in itertools.product(patterns, counts):
-        base = rmse[f"{p}/{n}/0.0"]
-        print(f"| {p} {n} | " + " | ".join(f"{rmse[f'{p}/{n}/{w}'] / base - 1:+.1%}" for w in WEIGHTS) + " |")
-    if a.out:
-        from pointfusion.checkpoint import atomic_write_text
-        atomic_write_text(a.out, json.dumps({"data": a.data, "frames": len(frames), "draws": a.draws,
-                                             "partner": a.partner, "checkpoint": a.checkpoint, "rmse": rmse},
-                                            indent=1) + "\n")
+
+    def predict(fr, pts, K):
+        depth = run_model(model, fr["rgb"][None], pts[None], K[None])["depth"].float()
+        other = partner(_uvz(pts, K), tuple(fr["depth"].shape[-2:]))
+        if other is None:
+            return None
+        other = torch.from_numpy(np.asarray(other, np.float32)).view_as(depth)
+        return {w: w * depth + (1 - w) * other for w in WEIGHTS}
+
+    rmse = sweep_variants(a, frames, WEIGHTS, predict)
+    report_variants(a, frames, rmse, WEIGHTS, 0.0, "w", partner=a.partner)
 
 
 if __name__ == "__main__":

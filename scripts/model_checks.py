@@ -19,6 +19,7 @@ draws them, it measures:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 
 import torch
@@ -54,6 +55,46 @@ def add_sweep_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--counts", default="32,200,500,2000")
     ap.add_argument("--patterns", default="uniform,sfm")
     ap.add_argument("--draws", type=int, default=1, help="as pointfusion eval --draws")
+
+
+@torch.no_grad()
+def sweep_variants(a: argparse.Namespace, frames, variants, predict) -> dict:
+    """RMSE of every variant of a study in every cell, on ``pointfusion eval``'s exact point draws (seed 0).
+
+    ``predict(frame, points [N, 3], K [3, 3])`` returns ``{variant: depth [1, 1, H, W]}`` for the ``variants``, or
+    None to leave that frame-draw out. ``a`` carries :func:`add_sweep_args`' flags and ``kitti`` (the KITTI
+    protocol). Returns ``{"pattern/count/variant": mean per-frame RMSE}``; prints each frame's progress."""
+    from pointfusion.evaluate import _draw_seed
+    from pointfusion.metrics import MetricAccumulator
+
+    new = MetricAccumulator.kitti if a.kitti else MetricAccumulator.nyu
+    patterns, counts = a.patterns.split(","), [int(c) for c in a.counts.split(",")]
+    acc = {(p, n, v): new() for p in patterns for n in counts for v in variants}
+    for i in range(len(frames)):
+        fr = frames[i]
+        gt, K = fr["depth"].float(), fr["intrinsics"].float()
+        for pi, p in enumerate(patterns):
+            for n, d in itertools.product(counts, range(a.draws)):
+                out = predict(fr, _points(p, fr, n, _draw_seed(0, i, pi, n, d)), K)
+                for v, depth in (out or {}).items():
+                    acc[(p, n, v)].update(depth, gt[None])
+        print(f"frame {i + 1}/{len(frames)}", flush=True)
+    return {f"{p}/{n}/{v}": float(acc[(p, n, v)].mean_over_images()["rmse"])
+            for p in patterns for n in counts for v in variants}
+
+
+def report_variants(a: argparse.Namespace, frames, rmse: dict, variants, base, label: str, **fields) -> None:
+    """A study's table (each variant's RMSE relative to variant ``base`` per cell; columns "``label`` = v") and,
+    with ``--out``, its JSON: data, frames, draws, checkpoint, ``fields`` and ``rmse``."""
+    print("| cell | " + " | ".join(f"{label} = {v:g}" for v in variants) + " |")
+    print("|---|" + "---|" * len(variants))
+    for p, n in itertools.product(a.patterns.split(","), a.counts.split(",")):
+        ref = rmse[f"{p}/{n}/{base}"]
+        print(f"| {p} {n} | " + " | ".join(f"{rmse[f'{p}/{n}/{v}'] / ref - 1:+.1%}" for v in variants) + " |")
+    if a.out:
+        from pointfusion.checkpoint import atomic_write_text
+        atomic_write_text(a.out, json.dumps({"data": a.data, "frames": len(frames), "draws": a.draws, **fields,
+                                             "checkpoint": a.checkpoint, "rmse": rmse}, indent=1) + "\n")
 
 
 def open_data(a: argparse.Namespace):
