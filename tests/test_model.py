@@ -221,8 +221,9 @@ def test_small_model_fits_one_synthetic_sample(preset, ratio):
 
 
 @pytest.mark.parametrize("cap", [4096, 8])  # 8: more points than the 3D branch takes (the spread to every point)
-def test_compile_fullgraph(cap):
-    model = perturb_depth_heads(small(max_points_3d=cap)).eval()
+@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last])  # channels-last: load_model's CPU
+def test_compile_fullgraph(cap, layout):
+    model = perturb_depth_heads(small(max_points_3d=cap)).eval().to(memory_format=layout)
     K = camera(1, 32, 32)
     rgb, pts = torch.rand(1, 3, 32, 32), points_in_view(1, 20, K, 32, 32)
     eager = model(rgb, pts, K)["depth"]

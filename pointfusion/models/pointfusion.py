@@ -58,9 +58,9 @@ def cat_channels(maps: list[Tensor]) -> Tensor:
 
     A model moved to channels-last (:func:`pointfusion.load_model` does it on the CPU, where oneDNN's convolutions
     are faster in it: the shipped small model at 228x304 on 2 AVX2 cores 98 -> 73 ms without points, 138 -> 120 ms
-    with 500; docs/results.md, session 15) makes channels-last feature maps, but a 1-channel map (a depth) has both layouts'
-    strides and then torch.cat falls back to NCHW, which the next convolution would convert back: a full copy per
-    layer. Training stays NCHW (the trainer does not convert): there channels-last is no faster on the CPU and
+    with 500; docs/results.md, session 15) makes channels-last feature maps, but a 1-channel map (a depth) has both
+    layouts' strides and then torch.cat falls back to NCHW, which the next convolution would convert back: a full
+    copy per layer. Training stays NCHW (the trainer does not convert): there channels-last is no faster on the CPU and
     BatchNorm's batch statistics in it differ from NCHW by ~2e-4 relative."""
     first = maps[0]
     if first.is_contiguous() or not first.is_contiguous(memory_format=torch.channels_last):
