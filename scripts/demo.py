@@ -115,9 +115,10 @@ def main() -> int:
               "longer, on a GPU for a useful model, or use the shipped checkpoint (docs/model_card.md).")
     elif diff >= 0:
         print("demo: interpolation still wins on this frame. For the shipped small model (width 0.25, "
-              "docs/model_card.md) docs/results.md (session 10) shows where: it beats the fill nearer than 4 m "
-              "and moves the far background nearer still; the real validation sets there are the fairer "
-              "measure. A full-width model trained on a GPU is the fix still to come.")
+              "docs/model_card.md) docs/results.md (sessions 10 and 15) shows where: it beats the fill nearer "
+              "than 4 m and moves the far background (the top corners, 6-10 m: 1.4% of the pixels, 73% of its "
+              "squared error) nearer still; the real validation sets there are the fairer measure. A full-width "
+              "model trained on a GPU is the fix still to come.")
     print(f"demo: outputs in {out}: TUM_color_depth.png (uint16 mm), TUM_color_depth.npy, TUM_color_depth_color.png, "
           f"TUM_color_confidence.png, TUM_color.ply, eval/{paths['json'].name}, eval/{paths['markdown'].name}"
           + (f", eval/{paths['plot'].name}" if paths["plot"] else ""))
