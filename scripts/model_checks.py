@@ -25,9 +25,11 @@ import json
 import torch
 
 import pointfusion
+from pointfusion.checkpoint import atomic_write_text
 from pointfusion.cli_args import _intrinsics_arg, _max_side_arg
-from pointfusion.evaluate import _points, open_frames
+from pointfusion.evaluate import _draw_seed, _points, open_frames
 from pointfusion.inference import DEFAULT_SIDES, run_model
+from pointfusion.metrics import MetricAccumulator
 from pointfusion.data import mix_seed
 
 
@@ -64,9 +66,6 @@ def sweep_variants(a: argparse.Namespace, frames, variants, predict) -> dict:
     ``predict(frame, points [N, 3], K [3, 3])`` returns ``{variant: depth [1, 1, H, W]}`` for the ``variants``, or
     None to leave that frame-draw out. ``a`` carries :func:`add_sweep_args`' flags and ``kitti`` (the KITTI
     protocol). Returns ``{"pattern/count/variant": mean per-frame RMSE}``; prints each frame's progress."""
-    from pointfusion.evaluate import _draw_seed
-    from pointfusion.metrics import MetricAccumulator
-
     new = MetricAccumulator.kitti if a.kitti else MetricAccumulator.nyu
     patterns, counts = a.patterns.split(","), [int(c) for c in a.counts.split(",")]
     acc = {(p, n, v): new() for p in patterns for n in counts for v in variants}
@@ -92,7 +91,6 @@ def report_variants(a: argparse.Namespace, frames, rmse: dict, variants, base, l
         ref = rmse[f"{p}/{n}/{base}"]
         print(f"| {p} {n} | " + " | ".join(f"{rmse[f'{p}/{n}/{v}'] / ref - 1:+.1%}" for v in variants) + " |")
     if a.out:
-        from pointfusion.checkpoint import atomic_write_text
         atomic_write_text(a.out, json.dumps({"data": a.data, "frames": len(frames), "draws": a.draws, **fields,
                                              "checkpoint": a.checkpoint, "rmse": rmse}, indent=1) + "\n")
 
@@ -181,7 +179,6 @@ def main() -> None:
               "max_side": a.max_side, "summary": summary}
     print(json.dumps(result, indent=1))
     if a.out:
-        from pointfusion.checkpoint import atomic_write_text
         atomic_write_text(a.out, json.dumps(result, indent=1) + "\n")
 
 
