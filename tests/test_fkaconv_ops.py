@@ -16,8 +16,8 @@ from fkaconv_cases import (AGG_ARGS, DT, STATS_ARGS, TOL, fkaconv_aggregate_refe
                            op_inputs)
 from op_tester import ErrorCase, OpSpec, OpTester, Sample
 
-# value and gradient samples: the default rows (M * K = 32, missing entries, a row without any valid entry), S = 4,
-# K above and Cin not a multiple of 8, one neighbour per row, and Cin = 70 across the CPU kernels' SIMD tiles
+# value and gradient samples: the default rows (M * K = 32, missing entries, a row without any valid entry), S = 4
+# (CPU only), K above and Cin not a multiple of 8, one neighbour per row, and Cin = 70 across the CPU kernels' SIMD tiles
 # (blocks of four vectors, single vectors and a scalar tail, csrc/cpu/fkaconv_cpu.cpp)
 SHAPES = [dict(), dict(S=4, seed=1), dict(B=3, M=17, K=20, N=30, Cin=5, seed=2),
           dict(B=1, M=3, K=1, N=2, Cin=1, seed=3), dict(B=2, M=9, K=16, N=40, Cin=70, seed=4)]
@@ -89,7 +89,9 @@ def _spec(name, names, reference, grad_args, errors, private_opcheck):
     """The spec of one raw op (``names``: its argument names in op_inputs)."""
     return OpSpec(
         name=name, call=getattr(torch.ops.pointfusion, name), reference=reference, dtypes=(DT,), compare=_compare,
-        samples=lambda device, dtype: [Sample(_args(names, device=device, dtype=dtype, **kw)) for kw in SHAPES],
+        # the CUDA kernels support S = 16 only (test_fkaconv_errors.py checks their error for S = 4)
+        samples=lambda device, dtype: [Sample(_args(names, device=device, dtype=dtype, **kw)) for kw in SHAPES
+                                       if device == "cpu" or kw.get("S", 16) == 16],
         grad_args=grad_args, grad_tol=TOL,
         gradcheck_samples=lambda device: [Sample(_args(names, S=S, device=device)) for S in (16, 4)],
         opcheck_samples=lambda device: [_args(names, device=device, requires_grad=rg) for rg in (False, True)],
