@@ -9,6 +9,9 @@
 #   shards (so that a machine given back in between loses nothing essential). PHASE=eval: evaluate and pick.
 # Usage: [PHASE=eval] scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON_SAMPLES [VARIANTS]   (VARIANTS: comma-separated,
 #   or none: with WITH_SMALL=1 the small model alone)
+# env REFINE_INIT=CHECKPOINT: the "refine" variant starts from those weights (fresh Adam; e.g. checkpoints/pointfusion,
+#   the last GPU run's export, benchmarks/NOTES.md); TRAIN_EXTRA: more flags for every variant (e.g. "--set
+#   data.render_device=cpu --set data.num_workers=14": render in DataLoader workers instead of on the GPU)
 set -uo pipefail
 OUT=${1:?usage: scripts/gpu_ablation.sh OUTDIR MINUTES HORIZON [VARIANTS]}
 MIN=${2:?minutes}
@@ -49,8 +52,10 @@ tail -25 $L/bench_densify.log
 step "train ${VARIANTS} for $MIN min each, concurrently"
 for n in "${NAMES[@]}"; do
   # shellcheck disable=SC2086
-  "$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/$n --max-minutes "$MIN" \
-    --set optim.horizon_samples="$HOR" --set checkpoint.training_state=true ${V[$n]} > $L/$n.train.log 2>&1 &
+  init=(); [ "$n" = refine ] && [ -n "${REFINE_INIT:-}" ] && init=(--init-weights "$REFINE_INIT")
+  "$PY" -m pointfusion train --config configs/fill.toml --output-dir $L/$n --max-minutes "$MIN" "${init[@]}" \
+    --set optim.horizon_samples="$HOR" --set checkpoint.training_state=true ${V[$n]} ${TRAIN_EXTRA:-} \
+    > $L/$n.train.log 2>&1 &
 done
 if [ -n "${WITH_SMALL:-}" ]; then  # the small model (make demo's) from scratch beside them, same minutes
   train_small "$MIN" "${SMALL_HORIZON:-$HOR}"
