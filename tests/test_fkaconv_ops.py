@@ -17,8 +17,8 @@ from fkaconv_cases import (AGG_ARGS, DT, STATS_ARGS, TOL, fkaconv_aggregate_refe
 from op_tester import ErrorCase, OpSpec, OpTester, Sample
 
 # value and gradient samples: the default rows (M * K = 32, missing entries, a row without any valid entry), S = 4
-# (CPU only), K above and Cin not a multiple of 8, one neighbour per row, and Cin = 70 across the CPU kernels' SIMD tiles
-# (blocks of four vectors, single vectors and a scalar tail, csrc/cpu/fkaconv_cpu.cpp)
+# (CPU only), K above and Cin not a multiple of 8, one neighbour per row, and Cin = 70 across the CPU kernels' SIMD
+# tiles (blocks of four vectors, single vectors and a scalar tail, csrc/cpu/fkaconv_cpu.cpp)
 SHAPES = [dict(), dict(S=4, seed=1), dict(B=3, M=17, K=20, N=30, Cin=5, seed=2),
           dict(B=1, M=3, K=1, N=2, Cin=1, seed=3), dict(B=2, M=9, K=16, N=40, Cin=70, seed=4)]
 # parity: every lane/channel loop shape of the CUDA kernels, (K, Cin, M): K below, at and above the warp size, Cin not
