@@ -6,7 +6,7 @@ radius: a gain that ``box`` also gets is variance removed, not the image used. M
 session 16.
 
     python scripts/guided_filter_study.py --checkpoint CKPT --data rgbd:FOLDER --depth-scale 5000 --samples 24 \\
-        [--counts 32,200,500] [--patterns uniform,sfm] [--out study.json]
+        [--counts 32,200,500] [--patterns uniform,sfm] [--kitti] [--out study.json]
 """
 from __future__ import annotations
 
@@ -41,17 +41,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_data_args(ap)
     add_sweep_args(ap)
+    ap.add_argument("--kitti", action="store_true", help="the KITTI protocol (mm)")
     ap.add_argument("--out")
     a = ap.parse_args()
-    a.kitti = False
     frames = open_data(a)
     model = pointfusion.load_model(a.checkpoint, device="cpu")
     names = list(VARIANTS)
 
     def predict(fr, pts, K):
         depth = run_model(model, fr["rgb"][None], pts[None], K[None])["depth"].float()  # [1, 1, H, W]
-        gray = fr["rgb"].float().mean(0)[None, None]
-        gray = gray / 255 if gray.max() > 1.5 else gray
+        gray = fr["rgb"].float().mean(0)[None, None]  # eval's frames are float in [0, 1]
         log_depth = depth.clamp_min(1e-6).log()
         out = {}
         for i, name in enumerate(names):
