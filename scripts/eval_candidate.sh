@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# Evaluates a candidate checkpoint on the CPU exactly as the shipped small model's table was made (README,
+# Evaluates a candidate checkpoint (on the CPU unless DEVICE says otherwise) exactly as the shipped small model's table was made (README,
 # benchmarks/results/small_cpu_s7ft_*.json): model-only `pointfusion eval --no-baselines` with the default
 # --max-side on every set, the same frames, counts, patterns and seeds, merged with session 5's baseline rows
 # (benchmarks/results/small_cpu_s5_<set>.json) into benchmarks/results/<PREFIX><set>.json.
 # Needs the real frames in .gpu_data/ (see benchmarks/NOTES.md). One torch thread per set, JOBS sets at a time.
-# Usage: [ONLY="set ..."] [SIDES=192,640] [DRAWS=1] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
+# Usage: [ONLY="set ..."] [SIDES=192,640] [DRAWS=1] [DEVICE=cuda] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
 #   e.g. scripts/eval_candidate.sh runs/small_s8_192 small_cpu_s8a_ 1
 # SIDES: the model's --max-side instead of the default (e.g. a checkpoint trained at another size run at the sides
 # the shipped one runs at, to tell the training from the inference size).
@@ -40,7 +40,7 @@ run_set() {
       tum_fr2_desk) frames=2 ;; kitti*) frames=1 ;; esac
     P+=" --draws $(( (24 + frames - 1) / frames ))"
     # shellcheck disable=SC2086
-    OMP_NUM_THREADS=1 "$PY" -m pointfusion eval --checkpoint "$CK" --device cpu ${SETS[$set]} $P \
+    OMP_NUM_THREADS=1 "$PY" -m pointfusion eval --checkpoint "$CK" --device "${DEVICE:-cpu}" ${SETS[$set]} $P \
       --out "$L/$set" > "$L/$set.log" 2>&1 || { echo "eval_candidate: $set failed, see $L/$set.log"; return 1; }
     "$PY" - "$L/$set/results.json" "benchmarks/results/$PREFIX$set.json" "$CK" <<'PYEOF'
 import json, os, sys
@@ -78,5 +78,5 @@ PYEOF
   echo "eval_candidate: $set done"
 }
 export -f run_set
-export CK PREFIX PY S L SIDES DRAWS
+export CK PREFIX PY S L SIDES DRAWS DEVICE
 for set in ${ONLY:-${!SETS[@]}}; do echo "$set"; done | sort | xargs -P "$JOBS" -I{} bash -c "$(declare -p SETS); run_set {}"
