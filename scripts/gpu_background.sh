@@ -5,10 +5,14 @@
 # measures the data pipeline and launches every run below under setsid; `watch` only waits (and copies carried real
 # frames to /tmp/data); `finish` waits for the runs, evaluates each with scripts/eval_candidate.sh's many-draw
 # protocol on the carried real frames and the synthetic set, and returns weights, logs and result JSONs in OUTDIR
-# (at most 8 files of at most 16 MiB: the full-width run's shards, index and config, one tar per small run, one logs tar).
+# (at most 8 files of at most 16 MiB: each run's checkpoint as a tar in 15 MiB parts, and one logs tar).
 # Usage: scripts/gpu_background.sh start|watch|finish OUTDIR
 #   env MIN (start: minutes each run trains, default 12), WATCH_S (watch: seconds, default 480), TESTS (start: CUDA
-#   test files run beside the training, default tests/test_fkaconv_ops.py), EVAL_TIMEOUT (finish: seconds, 400)
+#   test files run beside the training, default tests/test_fkaconv_ops.py), EVAL_TIMEOUT (finish: seconds, 400),
+#   SEED (start: the full-width runs' seed, default 18), TAG (finish: the result files' infix, benchmarks/results/<run>_<TAG>_<set>.json, default gpu),
+#   RUNS_SEL (start: which runs of the table below, comma-separated, default refine,refine_lowres), WORKERS (start: render on the
+#   host's CPU cores in that many DataLoader workers, shared out among the runs, instead of on the GPU in each
+#   training process: session 17 found the GPU renderer's per-sample work, not the model, setting the pace)
 set -uo pipefail
 PHASE_ARG=${1:?usage: scripts/gpu_background.sh start|watch|finish OUTDIR}
 OUT=${2:?outdir}
@@ -24,12 +28,18 @@ mkdir -p $L /tmp/data
 progress() { for f in $L/*/train_log.csv; do [ -f "$f" ] && echo "$f: $(tail -1 "$f")"; done; }
 pack_logs() { tar -czf "$OUT/logs.tar.gz" -C $L --exclude='*.pt' --exclude=checkpoints . ; ls -la "$OUT"; }
 
-# The runs: name -> `pointfusion train` flags (each its own process on the one GPU, same minutes).
-# refine: the full-width default going on from the last GPU run's export (checkpoints/README.md).
+# The runs: name -> `pointfusion train` flags (each its own process on the one GPU, same minutes). The full-width
+# runs' cosine runs on the clock (optim.horizon_minutes, half a minute below MIN), so it ends at the floor however
+# fast the machine turns out to be.
+# refine: the full-width default going on from the last GPU run's export (checkpoints/README.md), at 228 x 304.
+# refine_lowres: the same at the small model's 144 x 192 without shadows (a third of the render per sample).
 # small_native: the shipped small model's own recipe (its config.json: 144 x 192, no shadows, doorways, batch 8,
-#   lr 4e-4 cosine), only more samples: does more of what made it help? small_shadows: the same with shadows.
+#   lr 4e-4 cosine), only more samples; small_shadows: the same with shadows (both session 17: no gain).
+HM=$(awk -v m="${MIN:-12}" 'BEGIN { print (m > 1 ? m - 0.5 : m / 2) }')
 declare -A RUNS
-RUNS[refine]="--config configs/fill.toml --init-weights checkpoints/pointfusion --set seed=17 --set optim.horizon_samples=14000"
+RUNS[refine]="--config configs/fill.toml --init-weights checkpoints/pointfusion --set seed=${SEED:-18} \
+  --set optim.horizon_samples=100000000 --set optim.horizon_minutes=$HM"
+RUNS[refine_lowres]="${RUNS[refine]} --set data.image_size=144,192 --set data.shadows=false"
 SMALL="--config pointfusion/weights/pointfusion-small/config.json --init-weights pointfusion/weights/pointfusion-small \
   --set data.render_device=train --set data.num_workers=0 --set optim.lr=3e-4 --set optim.horizon_samples=20000 \
   --set validate=false --set progress=false --set tensorboard=false --set checkpoint.keep_last=1 \
@@ -47,42 +57,45 @@ start)
   step "bench_data (alone, before the runs)"
   timeout 90 "$PY" benchmarks/bench_data.py --device cuda --batch 32 --quick --out $L > $L/bench_data.log 2>&1
   cat $L/bench_data.log
-  step "launch ${!RUNS[*]} for ${MIN:-12} min each"
-  for n in "${!RUNS[@]}"; do
+  IFS=, read -ra SEL <<< "${RUNS_SEL:-refine,refine_lowres}"
+  render=(); [ -n "${WORKERS:-}" ] && render=(--set data.render_device=cpu --set data.num_workers=$((WORKERS / ${#SEL[@]})))
+  step "launch ${SEL[*]} for ${MIN:-12} min each ${render[*]}"
+  for n in "${SEL[@]}"; do
     # shellcheck disable=SC2086
-    OMP_NUM_THREADS=4 setsid nohup "$PY" -m pointfusion train ${RUNS[$n]} --output-dir $L/$n \
+    OMP_NUM_THREADS=4 setsid nohup "$PY" -m pointfusion train ${RUNS[$n]} "${render[@]}" --output-dir $L/$n \
       --max-minutes "${MIN:-12}" > $L/$n.train.log 2>&1 < /dev/null &
   done
   step "CUDA tests: ${TESTS:-tests/test_fkaconv_ops.py} (beside the runs)"
   # shellcheck disable=SC2086
   timeout 120 "$PY" -m pytest -q -m cuda ${TESTS:-tests/test_fkaconv_ops.py} > $L/cuda_tests.log 2>&1
   tail -15 $L/cuda_tests.log
-  sleep 60; progress; for n in "${!RUNS[@]}"; do echo "-- $n"; tail -3 $L/$n.train.log; done
+  sleep 60; progress; for n in "${SEL[@]}"; do echo "-- $n"; tail -3 $L/$n.train.log; done
   pack_logs ;;
 watch)
   end=$((SECONDS + ${WATCH_S:-480}))
-  while [ $SECONDS -lt $end ]; do sleep 60; step watch; progress; done
+  while [ $SECONDS -lt $end ]; do sleep $(( end - SECONDS < 60 ? end - SECONDS : 60 )); step watch; progress; done
   pack_logs ;;
 finish)
   cd $SRC || exit 1
   step "wait for the runs"
   end=$((SECONDS + 240))
   while pgrep -f "pointfusion train" > /dev/null && [ $SECONDS -lt $end ]; do sleep 5; done
-  for n in "${!RUNS[@]}"; do echo "-- $n"; tail -3 $L/$n.train.log; progress; done
+  DONE=(); for n in "${!RUNS[@]}"; do [ -d $L/$n ] && DONE+=("$n"); done
+  for n in "${DONE[@]}"; do echo "-- $n"; tail -3 $L/$n.train.log; done; progress
   step "eval (scripts/eval_candidate.sh, DRAWS=1, on cuda)"
-  for n in "${!RUNS[@]}"; do  # the full-width run first: the small ones evaluate on a CPU too
-    nice=0; [ "$n" = refine ] || nice=10
+  for n in "${DONE[@]}"; do  # the full-width run first: the small ones evaluate on a CPU too
+    nice=0; [ "${n#refine}" = "$n" ] && nice=10
     DEVICE=cuda PYTHON=$PY DATA=/tmp/data DRAWS=1 timeout "${EVAL_TIMEOUT:-400}" nice -n $nice \
-      scripts/eval_candidate.sh $L/$n "${n}_gpu_s17_" 7 > $L/eval_$n.log 2>&1 &
+      scripts/eval_candidate.sh $L/$n "${n}_${TAG:-gpu}_" 7 > $L/eval_$n.log 2>&1 &
   done
   wait
   tail -n 3 $L/eval_*.log
-  mkdir -p $L/results && cp benchmarks/results/*_gpu_s17_*.json $L/results/ 2> /dev/null
-  ck=$(ls -d $L/refine/checkpoints/step_* 2> /dev/null | tail -1)
-  [ -n "$ck" ] && cp "$ck"/model*.pt "$ck"/model.index.json "$ck"/config.json "$OUT"/
-  for n in small_native small_shadows; do
+  mkdir -p $L/results && cp benchmarks/results/*_"${TAG:-gpu}"_*.json $L/results/ 2> /dev/null
+  # every run's last checkpoint as a tar cut into 15 MiB parts (a full-width run: 3 parts, a small one: 1), which
+  # keeps two full-width runs and the logs within the 8 files; here: cat RUN.tar.part-* | tar -x -C DIR
+  for n in "${DONE[@]}"; do
     ck=$(ls -d $L/$n/checkpoints/step_* 2> /dev/null | tail -1)
-    [ -n "$ck" ] && tar -cf "$OUT/$n.tar" -C "$ck" model.pt model.index.json config.json
+    [ -n "$ck" ] && (cd "$ck" && tar -c model*.pt model.index.json config.json | split -b 15M - "$OUT/$n.tar.part-")
   done
   pack_logs ;;
 *) echo "gpu_background.sh: unknown phase '$PHASE_ARG' (start, watch or finish)"; exit 2 ;;

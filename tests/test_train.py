@@ -81,6 +81,25 @@ def test_cosine_schedule_follows_the_samples_seen(tmp_path):
     assert lrs == pytest.approx([0.1 * f(3 * k) for k in range(len(lrs))], rel=1e-5)
 
 
+def test_cosine_schedule_on_the_clock(tmp_path):
+    from pointfusion.training import CosineLR
+
+    f = CosineLR(warmup=6, horizon=10 ** 6, min_ratio=0.1, horizon_minutes=2.0)
+    assert f(0, minutes=5.0) == pytest.approx(1 / 6)  # the warm-up stays in samples
+    assert f(12, minutes=1.0) == pytest.approx(0.55) and f(12, minutes=2.0) == pytest.approx(0.1)
+    assert f(12, minutes=9.0) == pytest.approx(0.1) and f(12) == pytest.approx(1.0, abs=1e-9)
+    assert CosineLR(6, 18, 0.1, horizon_minutes=100.0)(18, minutes=1.0) == pytest.approx(0.1)  # samples first
+    with pytest.raises(ValueError, match=r"optim.horizon_minutes must be 0 when optim.schedule_start is set"):
+        apply_overrides(TrainConfig(), ["optim.horizon_minutes=5", "optim.schedule_start=100"])
+    # in the trainer: a horizon far below one step's time puts every step after the warm-up at the floor
+    cfg = make_cfg(tmp_path, "epochs=2", "optim.lr=0.1", "optim.schedule=cosine", "optim.warmup_samples=6",
+                   "optim.horizon_samples=1000000", "optim.min_lr_ratio=0.1", "optim.horizon_minutes=1e-9")
+    run(cfg)
+    with open(tmp_path / "train_log.csv") as fh:
+        lrs = [float(r["lr"]) for r in csv.DictReader(fh)]
+    assert lrs[2:] == pytest.approx([0.01] * (len(lrs) - 2), rel=1e-5) and lrs[0] == pytest.approx(0.1 / 6, rel=1e-5)
+
+
 def test_progress_lines_without_tqdm(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "tqdm", None)  # `from tqdm import tqdm` raises ImportError
     run(make_cfg(tmp_path, "progress=true", "log_every=2"))
@@ -165,6 +184,7 @@ def test_optimizer_and_rng_state_round_trip():
     ("data.image_size=1,2,3", "data.image_size must be a list of 2 values"),
     ("amp=fp8", "amp must be 'auto', 'bf16' or 'off'"),
     ("data.doorways=2", r"data.doorways must be in \[0, 1\], got 2.0"),
+    ("optim.horizon_minutes=-1", r"optim.horizon_minutes must be >= 0, got -1.0"),
     ("lr", "expected key=value"),
 ])
 def test_config_override_errors(override, match):

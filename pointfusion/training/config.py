@@ -98,6 +98,10 @@ class OptimConfig:
             resumed with a new horizon); it is a function of the samples seen, so a resumed run continues it.
         warmup_samples, horizon_samples, min_lr_ratio, schedule_start: the cosine schedule's settings
             (``horizon_samples`` 0: the run's length, ``epochs x epoch_samples`` or ``max_steps`` batches).
+        horizon_minutes: > 0: the cosine also reaches its floor after this many minutes of training (the run's
+            ``train_seconds``, kept across ``--resume``), whichever of the two horizons comes first. For time-boxed
+            runs on a machine whose samples per second are not known beforehand (a GPU call of a few minutes): set
+            it a little below ``max_minutes``, which also counts checkpoint time. Not with ``schedule_start``.
     """
 
     lr: float = 1.2e-4
@@ -113,6 +117,7 @@ class OptimConfig:
     horizon_samples: int = 0
     min_lr_ratio: float = 0.05
     schedule_start: int = 0
+    horizon_minutes: float = 0.0
 
 
 @dataclass
@@ -214,7 +219,7 @@ RUN_LENGTH_KEYS = ("output_dir", "epochs", "max_steps", "max_minutes", "progress
                    "device", "validate", "find_unused_parameters", "data.num_workers", "data.val_samples",
                    "data.val_points", "data.val_pattern", "checkpoint.every_steps", "checkpoint.keep_last",
                    "checkpoint.shard_mib", "checkpoint.weights_dtype", "checkpoint.training_state",
-                   "optim.horizon_samples", "optim.schedule_start")
+                   "optim.horizon_samples", "optim.schedule_start", "optim.horizon_minutes")
 """Keys that may differ between a run and its ``--resume`` without changing the trained weights (run length,
 logging, validation, checkpoint format)."""
 
@@ -444,6 +449,9 @@ def _check_config(cfg: TrainConfig, source: str = "config") -> None:
     need(o.horizon_samples >= 0, "optim.horizon_samples", ">= 0", o.horizon_samples)
     need(0 <= o.min_lr_ratio <= 1, "optim.min_lr_ratio", "in [0, 1]", o.min_lr_ratio)
     need(o.schedule_start >= 0, "optim.schedule_start", ">= 0", o.schedule_start)
+    need(o.horizon_minutes >= 0, "optim.horizon_minutes", ">= 0", o.horizon_minutes)
+    need(o.horizon_minutes == 0 or o.schedule_start == 0, "optim.horizon_minutes",
+         "0 when optim.schedule_start is set (the clock counts from the run's first step)", o.horizon_minutes)
     need(cfg.loss.l1 >= 0, "loss.l1", ">= 0", cfg.loss.l1)
     need(cfg.loss.l2 >= 0, "loss.l2", ">= 0", cfg.loss.l2)
     need(1 <= d.points_focus[0] <= d.points_focus[1], "data.points_focus", "(lo, hi) with 1 <= lo <= hi",

@@ -107,7 +107,7 @@ class Trainer:
         self.cosine = None
         if o.schedule == "cosine":
             horizon = o.horizon_samples or self.total_steps * self.global_batch
-            self.cosine = CosineLR(o.warmup_samples, horizon, o.min_lr_ratio, o.schedule_start)
+            self.cosine = CosineLR(o.warmup_samples, horizon, o.min_lr_ratio, o.schedule_start, o.horizon_minutes)
         self.amp = config.amp == "bf16" or (config.amp == "auto" and self.device.type == "cuda")
         self.step = 0
         self.samples_seen = 0
@@ -211,9 +211,9 @@ class Trainer:
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.amp):
             out = self.ddp(b["rgb"], b["points"], b["intrinsics"], lengths=b["lengths"])
         loss = self.loss(out, b["depth"])
-        if self.cosine is not None:  # a function of the samples seen, so a resumed run continues it
+        if self.cosine is not None:  # a function of the samples (and minutes) seen, so a resumed run continues it
             for group in self.optimizer.param_groups:
-                group["lr"] = self.cfg.optim.lr * self.cosine(self.samples_seen)
+                group["lr"] = self.cfg.optim.lr * self.cosine(self.samples_seen, self.train_seconds / 60)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.optim.grad_clip > 0:
