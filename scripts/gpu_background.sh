@@ -32,14 +32,15 @@ pack_logs() { tar -czf "$OUT/logs.tar.gz" -C $L --exclude='*.pt' --exclude=check
 # runs' cosine runs on the clock (optim.horizon_minutes, half a minute below MIN), so it ends at the floor however
 # fast the machine turns out to be.
 # refine: the full-width default going on from the last GPU run's export (checkpoints/README.md), at 228 x 304.
-# refine_lowres: the same at the small model's 144 x 192 without shadows (a third of the render per sample).
+# refine_lowres: the same at the small model's 144 x 192 without shadows (a third of the render per sample), batch
+#   16 (twice the optimizer steps a sample: session 17's small model was ahead with 4x the steps; docs/results.md).
 # small_native: the shipped small model's own recipe (its config.json: 144 x 192, no shadows, doorways, batch 8,
 #   lr 4e-4 cosine), only more samples; small_shadows: the same with shadows (both session 17: no gain).
 HM=$(awk -v m="${MIN:-12}" 'BEGIN { print (m > 1 ? m - 0.5 : m / 2) }')
 declare -A RUNS
 RUNS[refine]="--config configs/fill.toml --init-weights checkpoints/pointfusion --set seed=${SEED:-18} \
   --set optim.horizon_samples=100000000 --set optim.horizon_minutes=$HM"
-RUNS[refine_lowres]="${RUNS[refine]} --set data.image_size=144,192 --set data.shadows=false"
+RUNS[refine_lowres]="${RUNS[refine]} --set data.image_size=144,192 --set data.shadows=false --set batch_size=16"
 SMALL="--config pointfusion/weights/pointfusion-small/config.json --init-weights pointfusion/weights/pointfusion-small \
   --set data.render_device=train --set data.num_workers=0 --set optim.lr=3e-4 --set optim.horizon_samples=20000 \
   --set validate=false --set progress=false --set tensorboard=false --set checkpoint.keep_last=1 \
