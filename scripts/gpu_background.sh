@@ -50,7 +50,8 @@ RUNS[small_shadows]="$SMALL --set seed=17 --set data.shadows=true"
 
 case $PHASE_ARG in
 start)
-  rm -rf $SRC && mkdir -p $SRC && tar -c --exclude=./.gpu_data --exclude=./build --exclude=./.git . | tar -x -C $SRC
+  rm -rf $SRC && mkdir -p $SRC
+  tar -c --exclude=./{.gpu_data,.gpu_src,build,.git,.venv,runs} . | tar -x -C $SRC
   cd $SRC || exit 1
   step build
   "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; pack_logs; exit 1; }
