@@ -9,10 +9,11 @@
 # Usage: scripts/gpu_background.sh start|watch|finish OUTDIR
 #   env MIN (start: minutes each run trains, default 12), WATCH_S (watch: seconds, default 480), TESTS (start: CUDA
 #   test files run beside the training, default tests/test_fkaconv_ops.py), EVAL_TIMEOUT (finish: seconds, 400),
-#   SEED (start: the full-width runs' seed, default 18), TAG (finish: the result files' infix, benchmarks/results/<run>_<TAG>_<set>.json, default gpu),
-#   RUNS_SEL (start: which runs of the table below, comma-separated, default refine,refine_lowres), WORKERS (start: render on the
-#   host's CPU cores in that many DataLoader workers, shared out among the runs, instead of on the GPU in each
-#   training process: session 17 found the GPU renderer's per-sample work, not the model, setting the pace)
+#   SEED (start: the full-width runs' seed, default 18), TAG (finish: the result files' infix,
+#   benchmarks/results/<run>_<TAG>_<set>.json, default gpu), RUNS_SEL (start: which runs of the table below,
+#   comma-separated, default refine,refine_lowres), WORKERS (start: render on the host's CPU cores in that many
+#   DataLoader workers, shared out among the runs, instead of on the GPU in each training process: session 17 found
+#   the per-sample data work in the training process, not the model, setting the pace)
 set -uo pipefail
 PHASE_ARG=${1:?usage: scripts/gpu_background.sh start|watch|finish OUTDIR}
 OUT=${2:?outdir}
