@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Evaluates a candidate checkpoint (on the CPU unless DEVICE says otherwise) exactly as the shipped small model's table was made (README,
-# benchmarks/results/small_cpu_s7ft_*.json): model-only `pointfusion eval --no-baselines` with the default
-# --max-side on every set, the same frames, counts, patterns and seeds, merged with session 5's baseline rows
-# (benchmarks/results/small_cpu_s5_<set>.json) into benchmarks/results/<PREFIX><set>.json.
+# Evaluates a candidate checkpoint (on the CPU unless DEVICE says otherwise) exactly as the shipped small model's
+# table was made (README, benchmarks/results/small_cpu_s7ft_*.json): model-only `pointfusion eval --no-baselines`
+# with the default --max-side on every set, the same frames, counts, patterns and seeds, merged with session 5's
+# baseline rows (benchmarks/results/small_cpu_s5_<set>.json) into benchmarks/results/<PREFIX><set>.json.
 # Needs the real frames in .gpu_data/ (see benchmarks/NOTES.md). One torch thread per set, JOBS sets at a time.
 # Usage: [ONLY="set ..."] [SIDES=192,640] [DRAWS=1] [DEVICE=cuda] scripts/eval_candidate.sh CHECKPOINT PREFIX [JOBS]
 #   e.g. scripts/eval_candidate.sh runs/small_s8_192 small_cpu_s8a_ 1

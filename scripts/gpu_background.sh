@@ -19,11 +19,10 @@ PHASE_ARG=${1:?usage: scripts/gpu_background.sh start|watch|finish OUTDIR}
 OUT=${2:?outdir}
 L=/tmp/abl
 SRC=/tmp/src
-PY=${PYTHON:-python3}
-export PYTHONUNBUFFERED=1
-cd "$(dirname "$0")/.."
-step() { echo "== $(date +%T) $*" | tee -a $L/steps.log; }
-mkdir -p $L /tmp/data
+PHASE=background  # for gpu_common.sh: not "train", which would wipe $L (the runs live there across calls)
+# shellcheck source=scripts/gpu_common.sh
+. "$(dirname "$0")/gpu_common.sh"  # cd to the root; PY, PYTHONUNBUFFERED, step, ensure_cuda_build
+mkdir -p /tmp/data
 # carried real frames (only the ignored paths a call carries exist on the device): keep them for `finish`
 [ -d .gpu_data ] && cp -a .gpu_data/. /tmp/data/
 progress() { for f in $L/*/train_log.csv; do [ -f "$f" ] && echo "$f: $(tail -1 "$f")"; done; }
@@ -54,8 +53,7 @@ start)
   rm -rf $SRC && mkdir -p $SRC
   tar -c --exclude=./{.gpu_data,.gpu_src,build,.git,.venv,runs} . | tar -x -C $SRC
   cd $SRC || exit 1
-  step build
-  "$PY" -m pip install --no-build-isolation --no-deps -e . > $L/build.log 2>&1 || { tail -40 $L/build.log; pack_logs; exit 1; }
+  ensure_cuda_build pack_logs  # in /tmp/src, where the runs import it from
   nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a $L/steps.log
   step "bench_data (alone, before the runs)"
   timeout 90 "$PY" benchmarks/bench_data.py --device cuda --batch 32 --quick --out $L > $L/bench_data.log 2>&1
@@ -87,8 +85,8 @@ finish)
   for n in "${DONE[@]}"; do echo "-- $n"; tail -3 $L/$n.train.log; done; progress
   step "eval (scripts/eval_candidate.sh, DRAWS=1, on cuda)"
   for n in "${DONE[@]}"; do  # the full-width run first: the small ones evaluate on a CPU too
-    nice=0; [ "${n#refine}" = "$n" ] && nice=10
-    DEVICE=cuda PYTHON=$PY DATA=/tmp/data DRAWS=1 timeout "${EVAL_TIMEOUT:-400}" nice -n $nice \
+    prio=0; [ "${n#refine}" = "$n" ] && prio=10
+    DEVICE=cuda PYTHON=$PY DATA=/tmp/data DRAWS=1 timeout "${EVAL_TIMEOUT:-400}" nice -n $prio \
       scripts/eval_candidate.sh $L/$n "${n}_${TAG:-gpu}_" 7 > $L/eval_$n.log 2>&1 &
   done
   wait
